@@ -1,0 +1,30 @@
+# The two commands of the README. Each does all its own set-up on a fresh
+# machine: a virtual environment in .venv, the package and its dependencies
+# from wheels, and (for the tests, when run as root) the Debian tools the
+# interoperability tests talk to.
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+
+.PHONY: run test bench install clean
+
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[test]'
+	touch $@
+
+install: $(VENV)/.installed
+
+run: $(VENV)/.installed
+	$(VENV)/bin/midspan fuse
+
+test: $(VENV)/.installed
+	bash .ci/system-deps
+	$(PY) -m pytest -q
+
+bench: $(VENV)/.installed
+	$(PY) benchmarks/paper_trial.py
+
+clean:
+	rm -rf $(VENV) build *.egg-info

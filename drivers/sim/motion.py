@@ -1,0 +1,167 @@
+"""True vertical motion of the deck at the sensor: height and its derivatives.
+
+A motion is a vectorised function of time in seconds (the simulated world's
+GPS timebase, relative to its start). ``height_m`` is the deflection about
+the mean position; ``accel_mps2`` its second derivative (kinematic, gravity
+not included).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, Sequence
+
+import numpy as np
+
+
+class Motion(Protocol):
+    def height_m(self, t_s: np.ndarray) -> np.ndarray: ...
+    def vel_mps(self, t_s: np.ndarray) -> np.ndarray: ...
+    def accel_mps2(self, t_s: np.ndarray) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class Sine:
+    """``amp_m * sin(2 pi freq_hz t + phase_rad)``."""
+
+    freq_hz: float
+    amp_m: float
+    phase_rad: float = 0.0
+
+
+@dataclass(frozen=True)
+class SineSum:
+    """A sum of steady sinusoids (the paper's section-5 deflection)."""
+
+    sines: Sequence[Sine]
+
+    def _terms(self, t_s, order):
+        t = np.asarray(t_s, dtype=float)
+        out = np.zeros_like(t)
+        for s in self.sines:
+            w = 2.0 * np.pi * s.freq_hz
+            ph = w * t + s.phase_rad
+            if order == 0:
+                out += s.amp_m * np.sin(ph)
+            elif order == 1:
+                out += s.amp_m * w * np.cos(ph)
+            else:
+                out -= s.amp_m * w * w * np.sin(ph)
+        return out
+
+    def height_m(self, t_s):
+        return self._terms(t_s, 0)
+
+    def vel_mps(self, t_s):
+        return self._terms(t_s, 1)
+
+    def accel_mps2(self, t_s):
+        return self._terms(t_s, 2)
+
+    @property
+    def modes_hz(self) -> list[float]:
+        return sorted(s.freq_hz for s in self.sines)
+
+
+@dataclass(frozen=True)
+class DampedMode:
+    """A structural mode: ambient sinusoid plus free decays excited by events.
+
+    ``events`` are (start_s, amp_m) pairs: at ``start_s`` the mode is kicked
+    into a damped free vibration of amplitude ``amp_m`` (people jumping).
+    """
+
+    freq_hz: float
+    ambient_amp_m: float
+    damping_ratio: float = 0.01
+    phase_rad: float = 0.0
+    events: tuple[tuple[float, float], ...] = ()
+
+    def _eval(self, t, order):
+        w = 2.0 * np.pi * self.freq_hz
+        ph = w * t + self.phase_rad
+        d = [np.sin, np.cos, lambda x: -np.sin(x)][order]
+        out = self.ambient_amp_m * w ** order * d(ph)
+        wd = w * np.sqrt(1.0 - self.damping_ratio ** 2)
+        sig = self.damping_ratio * w
+        for start_s, amp_m in self.events:
+            tau = t - start_s
+            on = tau >= 0.0
+            tau = np.where(on, tau, 0.0)
+            env = np.exp(-sig * tau)
+            s, c = np.sin(wd * tau), np.cos(wd * tau)
+            # x = A e^{-sig tau} sin(wd tau); derivatives written out.
+            if order == 0:
+                term = env * s
+            elif order == 1:
+                term = env * (wd * c - sig * s)
+            else:
+                term = env * ((sig * sig - wd * wd) * s - 2.0 * sig * wd * c)
+            out = out + np.where(on, amp_m * term, 0.0)
+        return out
+
+    def height_m(self, t_s):
+        return self._eval(np.asarray(t_s, dtype=float), 0)
+
+    def vel_mps(self, t_s):
+        return self._eval(np.asarray(t_s, dtype=float), 1)
+
+    def accel_mps2(self, t_s):
+        return self._eval(np.asarray(t_s, dtype=float), 2)
+
+
+@dataclass(frozen=True)
+class ModeSum:
+    """Sum of damped modes (a Wilford-like deck)."""
+
+    modes: Sequence[DampedMode]
+
+    def height_m(self, t_s):
+        return sum((m.height_m(t_s) for m in self.modes), np.zeros_like(np.asarray(t_s, float)))
+
+    def vel_mps(self, t_s):
+        return sum((m.vel_mps(t_s) for m in self.modes), np.zeros_like(np.asarray(t_s, float)))
+
+    def accel_mps2(self, t_s):
+        return sum((m.accel_mps2(t_s) for m in self.modes), np.zeros_like(np.asarray(t_s, float)))
+
+    @property
+    def modes_hz(self) -> list[float]:
+        return sorted(m.freq_hz for m in self.modes)
+
+
+class TabulatedMotion:
+    """Motion given as samples (``--motion MOTION.csv``), interpolated smoothly.
+
+    A cubic spline through (time_s, height_m) gives continuous velocity and
+    acceleration; outside the table the motion holds its end values at rest.
+    """
+
+    def __init__(self, time_s: np.ndarray, height_m: np.ndarray):
+        from scipy.interpolate import CubicSpline
+
+        time_s = np.asarray(time_s, dtype=float)
+        height_m = np.asarray(height_m, dtype=float)
+        if time_s.ndim != 1 or len(time_s) < 4 or len(time_s) != len(height_m):
+            raise ValueError("a tabulated motion needs at least 4 (time_s, height_m) rows")
+        if np.any(np.diff(time_s) <= 0):
+            raise ValueError("tabulated motion times must increase strictly")
+        self.t0_s, self.t1_s = float(time_s[0]), float(time_s[-1])
+        self._spline = CubicSpline(time_s, height_m, bc_type="natural")
+        self._d1 = self._spline.derivative(1)
+        self._d2 = self._spline.derivative(2)
+
+    def _clip(self, t_s):
+        return np.clip(np.asarray(t_s, dtype=float), self.t0_s, self.t1_s)
+
+    def _inside(self, t_s):
+        t = np.asarray(t_s, dtype=float)
+        return (t >= self.t0_s) & (t <= self.t1_s)
+
+    def height_m(self, t_s):
+        return self._spline(self._clip(t_s))
+
+    def vel_mps(self, t_s):
+        return np.where(self._inside(t_s), self._d1(self._clip(t_s)), 0.0)
+
+    def accel_mps2(self, t_s):
+        return np.where(self._inside(t_s), self._d2(self._clip(t_s)), 0.0)

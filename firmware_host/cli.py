@@ -1,0 +1,49 @@
+"""The ``midspan`` command line.
+
+Each subcommand lives in its own module ``firmware_host.cmd_<name>`` with an
+``add_parser(subparsers)`` that registers it and sets ``func``; this module
+only assembles them and turns the project's errors into one-line messages.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from . import __version__
+from .errors import USER_ERRORS
+
+# Subcommand modules, in the order ``midspan --help`` lists them.
+COMMAND_MODULES = [
+    "cmd_fuse",
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="midspan",
+        description="Bridge deck GNSS/accelerometer acquisition, fusion and logging.")
+    parser.add_argument("--version", action="version", version=f"midspan {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name in COMMAND_MODULES:
+        importlib.import_module(f"{__package__}.{name}").add_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except USER_ERRORS as exc:
+        print(f"midspan {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    except BrokenPipeError:
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

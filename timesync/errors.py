@@ -1,0 +1,5 @@
+"""Errors of time synchronisation."""
+
+
+class TimeSyncError(ValueError):
+    """Values time sync cannot use."""
