@@ -1,0 +1,110 @@
+"""The one seeded world every simulated twin is driven by.
+
+It holds the truth (the structure's vertical motion, gravity, tilt), the
+simulated time, the host's CLOCK_MONOTONIC as a drifting function of GPS time,
+named random streams (so adding a twin does not change the others' numbers)
+and the fault switches a test turns on.
+
+Time: the world's own time is GPS time, ``t_gps_ns``; ``t_s`` in motions is
+seconds since ``t0_gps_ns``. The host clock is
+``t_mono_ns = mono0_ns + (t_gps_ns - t0_gps_ns) * (1 + host_ppm * 1e-6)``.
+The world is not thread-safe: one simulation loop owns it.
+"""
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .motion import Motion, SineSum
+from .profiles import G0_MPS2
+
+# GPS week 2400 starts 2026-01-04; the default start is a whole second in it.
+DEFAULT_T0_GPS_NS = (2400 * 604800 + 388000) * 1_000_000_000
+
+
+@dataclass(frozen=True)
+class Fault:
+    """A fault switched on over [start_s, end_s) of world time (seconds from start)."""
+
+    name: str
+    start_s: float
+    end_s: float = float("inf")
+    params: dict = field(default_factory=dict)
+
+
+class World:
+    def __init__(self, seed: int = 0, motion: Motion | None = None, *,
+                 t0_gps_ns: int = DEFAULT_T0_GPS_NS, host_ppm: float = 0.0,
+                 mono0_ns: int = 1_000_000_000_000, gravity_mps2: float = G0_MPS2,
+                 tilt_rad: tuple[float, float] = (0.0, 0.0), leap_s: int = 18,
+                 faults: list[Fault] | tuple[Fault, ...] = ()):
+        self.seed = int(seed)
+        self.motion = motion if motion is not None else SineSum(())
+        self.t0_gps_ns = int(t0_gps_ns)
+        self.host_ppm = float(host_ppm)
+        self.mono0_ns = int(mono0_ns)
+        self.gravity_mps2 = float(gravity_mps2)
+        self.tilt_rad = tuple(float(x) for x in tilt_rad)
+        self.leap_s = int(leap_s)
+        self.faults = list(faults)
+        self.t_gps_ns = self.t0_gps_ns  # the simulated "now"
+        self._rngs: dict[str, np.random.Generator] = {}
+
+    # -- time -------------------------------------------------------------
+    def t_s(self, t_gps_ns: int | np.ndarray) -> float | np.ndarray:
+        """Seconds since the world's start for a GPS time."""
+        return (np.asarray(t_gps_ns, dtype=np.int64) - self.t0_gps_ns) * 1e-9
+
+    def host_mono_ns(self, t_gps_ns: int | np.ndarray) -> int | np.ndarray:
+        """The host CLOCK_MONOTONIC reading at a GPS time (the host oscillator drifts)."""
+        dt = np.asarray(t_gps_ns, dtype=np.int64) - self.t0_gps_ns
+        out = self.mono0_ns + dt + np.rint(dt * (self.host_ppm * 1e-6)).astype(np.int64)
+        return int(out) if np.ndim(out) == 0 else out
+
+    def gps_of_mono_ns(self, t_mono_ns: int) -> int:
+        """Inverse of :meth:`host_mono_ns` (truth, for scoring time sync)."""
+        d = (int(t_mono_ns) - self.mono0_ns) / (1.0 + self.host_ppm * 1e-6)
+        return self.t0_gps_ns + int(round(d))
+
+    def advance_to(self, t_gps_ns: int) -> None:
+        if t_gps_ns < self.t_gps_ns:
+            raise ValueError("the world's time does not go backwards")
+        self.t_gps_ns = int(t_gps_ns)
+
+    # -- randomness ---------------------------------------------------------
+    def rng(self, name: str) -> np.random.Generator:
+        """An independent, reproducible random stream for one named twin."""
+        if name not in self._rngs:
+            key = zlib.crc32(name.encode())
+            self._rngs[name] = np.random.default_rng([self.seed, key])
+        return self._rngs[name]
+
+    # -- truth ----------------------------------------------------------------
+    def specific_force_mps2(self, t_s: np.ndarray) -> np.ndarray:
+        """True specific force in the sensor frame, (n, 3), m/s^2.
+
+        The sensor's z axis points up when level; tilt (roll, pitch) rotates
+        the vertical vector (gravity plus vertical acceleration) into x and y.
+        """
+        t_s = np.asarray(t_s, dtype=float)
+        up = self.gravity_mps2 + self.motion.accel_mps2(t_s)
+        roll, pitch = self.tilt_rad
+        out = np.empty((len(t_s), 3))
+        out[:, 0] = -np.sin(pitch) * up
+        out[:, 1] = np.sin(roll) * np.cos(pitch) * up
+        out[:, 2] = np.cos(roll) * np.cos(pitch) * up
+        return out
+
+    # -- faults ---------------------------------------------------------------
+    def fault(self, name: str, t_s: float | None = None) -> Fault | None:
+        """The fault of this name active at ``t_s`` (default: now), or None."""
+        t = float(self.t_s(self.t_gps_ns)) if t_s is None else t_s
+        for f in self.faults:
+            if f.name == name and f.start_s <= t < f.end_s:
+                return f
+        return None
+
+    def add_fault(self, fault: Fault) -> None:
+        self.faults.append(fault)
