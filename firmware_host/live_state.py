@@ -1,0 +1,197 @@
+"""The latest live values of the appliance, shared between the producer and the exporters.
+
+The producer (the appliance's fusion loop) builds one frozen
+:class:`LiveSnapshot` per output epoch and hands it to
+:meth:`LiveState.publish`; readers (the Modbus server, the ``/health``
+writer) call :meth:`LiveState.latest`. A snapshot is immutable and replaced
+as a whole, so a reader sees every value of one epoch or of the next, never
+a mixture. :class:`WindowStats` computes the windowed RMS, peak-to-peak and
+peak of the dynamic deflection that a snapshot carries.
+"""
+from __future__ import annotations
+
+import enum
+import math
+import threading
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from drivers.types import FixType
+
+from . import __version__
+from .alarms import AlarmState
+
+MAX_MODES = 5
+
+
+class PpsState(str, enum.Enum):
+    """Lock state of the PPS time discipline; ``code`` is what the Modbus map exports."""
+
+    UNLOCKED = "unlocked"
+    LOCKING = "locking"
+    LOCKED = "locked"
+    HOLDOVER = "holdover"
+
+    @property
+    def code(self) -> int:
+        return _PPS_CODE[self]
+
+
+_PPS_CODE = {PpsState.UNLOCKED: 0, PpsState.LOCKING: 1, PpsState.LOCKED: 2, PpsState.HOLDOVER: 3}
+
+_NAN = math.nan
+
+
+@dataclass(frozen=True)
+class LiveSnapshot:
+    """Every value the SCADA export publishes, for one epoch ``t_gps_ns``.
+
+    Floats are NaN when not known yet. ``mode_freqs_hz``/``mode_amps_m`` hold
+    up to five modes, strongest first, of equal length. Counters are
+    non-negative integers (the register map documents how they wrap or
+    saturate).
+    """
+
+    t_gps_ns: int = 0
+    height_m: float = _NAN            # fused ellipsoidal height of the antenna
+    dynamic_m: float = _NAN           # dynamic (vibration) deflection
+    long_period_m: float = _NAN       # long-period (quasi-static) deflection
+    vel_mps: float = _NAN             # vertical velocity
+    rms_m: float = _NAN               # RMS of dynamic_m over the window
+    p2p_m: float = _NAN               # peak-to-peak of dynamic_m over the window
+    peak_m: float = _NAN              # max |dynamic_m| over the window
+    window_s: float = _NAN            # length of the statistics window
+    mode_freqs_hz: tuple[float, ...] = ()
+    mode_amps_m: tuple[float, ...] = ()
+    bias_mps2: float = _NAN           # estimated accelerometer bias
+    scale: float = _NAN               # estimated accelerometer scale factor (1 = nominal)
+    sigma_m: float = _NAN             # filter 1-sigma of the height
+    fix_type: FixType = FixType.NONE
+    num_sats: int = 0
+    pps_state: PpsState = PpsState.UNLOCKED
+    timesync_uncertainty_ns: int = 0
+    sample_count: int = 0
+    gap_count: int = 0
+    gnss_age_ms: int = 0
+    uptime_s: int = 0
+    heartbeat: int = 0
+    software_version: str = __version__
+    alarms: AlarmState = field(default_factory=AlarmState)
+
+    def __post_init__(self) -> None:
+        # Coerce the enum fields from their string names so a producer may
+        # pass "rtk_fixed"; a wrong name fails here, at the producer, not in
+        # a SCADA client.
+        try:
+            if not isinstance(self.fix_type, FixType):
+                object.__setattr__(self, "fix_type", FixType(self.fix_type))
+            if not isinstance(self.pps_state, PpsState):
+                object.__setattr__(self, "pps_state", PpsState(self.pps_state))
+        except ValueError as exc:
+            raise ValueError(f"LiveSnapshot: {exc}") from None
+        freqs, amps = tuple(self.mode_freqs_hz), tuple(self.mode_amps_m)
+        if len(freqs) > MAX_MODES or len(freqs) != len(amps):
+            raise ValueError(f"LiveSnapshot: need at most {MAX_MODES} modes with one amplitude each, "
+                             f"got {len(freqs)} frequencies and {len(amps)} amplitudes")
+        object.__setattr__(self, "mode_freqs_hz", freqs)
+        object.__setattr__(self, "mode_amps_m", amps)
+        for name in ("t_gps_ns", "num_sats", "timesync_uncertainty_ns", "sample_count",
+                     "gap_count", "gnss_age_ms", "uptime_s", "heartbeat"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+                raise ValueError(f"LiveSnapshot.{name} must be a non-negative integer, got {v!r}")
+
+
+class LiveState:
+    """Thread-safe holder of the latest :class:`LiveSnapshot`.
+
+    :meth:`publish` replaces the reference under a lock; readers get the
+    object itself (immutable), so no copy is made on either side.
+    """
+
+    def __init__(self, initial: LiveSnapshot | None = None) -> None:
+        self._lock = threading.Lock()
+        self._snapshot = initial if initial is not None else LiveSnapshot()
+        self._published = 0
+
+    def publish(self, snapshot: LiveSnapshot) -> None:
+        if not isinstance(snapshot, LiveSnapshot):
+            raise TypeError(f"publish() takes a LiveSnapshot, got {type(snapshot).__name__}")
+        with self._lock:
+            self._snapshot = snapshot
+            self._published += 1
+
+    def latest(self) -> LiveSnapshot:
+        with self._lock:
+            return self._snapshot
+
+    @property
+    def published_count(self) -> int:
+        """How many snapshots were published since construction."""
+        return self._published
+
+
+class WindowStats:
+    """RMS, peak-to-peak and peak of the last ``window_s`` seconds of a stream at ``rate_hz``.
+
+    Values are pushed in batches into a ring buffer; the statistics are
+    computed on demand over what the window holds (fewer samples right after
+    start: see :attr:`count`). Non-finite values are not stored but counted
+    in :attr:`rejected`, so one NaN from upstream does not poison the window
+    for ``window_s`` seconds. Not thread-safe: one producer pushes and reads.
+    """
+
+    def __init__(self, window_s: float, rate_hz: float) -> None:
+        if not (math.isfinite(window_s) and window_s > 0):
+            raise ValueError(f"WindowStats: window_s must be > 0, got {window_s!r}")
+        if not (math.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"WindowStats: rate_hz must be > 0, got {rate_hz!r}")
+        n = int(round(window_s * rate_hz))
+        if n < 2:
+            raise ValueError(f"WindowStats: window of {window_s} s at {rate_hz} Hz holds fewer than 2 samples")
+        self.window_s = float(window_s)
+        self.capacity = n
+        self._buf = np.zeros(n)
+        self._head = 0       # next write position
+        self.count = 0       # valid samples in the buffer
+        self.rejected = 0
+
+    def push(self, values) -> None:
+        x = np.asarray(values, dtype=float).ravel()
+        finite = np.isfinite(x)
+        if not finite.all():
+            self.rejected += int((~finite).sum())
+            x = x[finite]
+        n = x.size
+        if n == 0:
+            return
+        if n >= self.capacity:
+            self._buf[:] = x[-self.capacity:]
+            self._head = 0
+            self.count = self.capacity
+            return
+        end = self._head + n
+        if end <= self.capacity:
+            self._buf[self._head:end] = x
+        else:
+            k = self.capacity - self._head
+            self._buf[self._head:] = x[:k]
+            self._buf[:n - k] = x[k:]
+        self._head = end % self.capacity
+        self.count = min(self.capacity, self.count + n)
+
+    def _valid(self) -> np.ndarray:
+        if self.count == self.capacity:
+            return self._buf  # order does not matter for these statistics
+        start = self._head - self.count
+        if start >= 0:
+            return self._buf[start:self._head]
+        return np.concatenate((self._buf[start:], self._buf[:self._head]))
+
+    def stats(self) -> tuple[float, float, float]:
+        """(rms_m, p2p_m, peak_m) over the window; NaNs while it is empty."""
+        if self.count == 0:
+            return _NAN, _NAN, _NAN
+        v = self._valid()
+        return (float(np.sqrt(np.mean(v * v))), float(v.max() - v.min()), float(np.abs(v).max()))
