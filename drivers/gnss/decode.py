@@ -1,0 +1,616 @@
+"""Pure codec: receiver bytes (mixed UBX / NMEA / RTCM3) to drivers.types values.
+
+The parsing is pyubx2's, pynmeagps' and pyrtcm's (``UBXReader.parse``,
+``NMEAReader.parse``, ``RTCMReader.parse``, which check the checksums). What
+lives here is what they leave to the caller:
+
+* **framing and resynchronisation** (:class:`Framer`): a serial stream arrives
+  in arbitrary chunks, can start mid-frame, loses bytes, carries garbage at a
+  wrong baud rate. pyubx2's own stream reader trusts the length field of a
+  frame, so one corrupt length swallows the good frames behind it; here a
+  rejected frame only costs its first byte and the scan restarts inside it, so
+  a frame that begins inside a broken one is still found;
+* **epoch assembly** (:class:`StreamDecoder`): NAV-PVT + NAV-HPPOSLLH of one
+  iTOW, or GGA + GST + ZDA/RMC of one time of day, become one
+  :class:`~drivers.types.GnssFix` with its GPS time.
+
+No exception leaves :meth:`StreamDecoder.feed`: everything unexpected is
+counted in :class:`DecoderCounters` and skipped.
+
+Not thread-safe: one reader owns a decoder.
+"""
+from __future__ import annotations
+
+import datetime as dt
+import logging
+import re
+from dataclasses import dataclass, asdict
+from typing import Iterator
+
+from pynmeagps import NMEAReader
+from pynmeagps import exceptions as nme
+from pynmeagps.nmeatypes_core import DEF_UNKN
+from pyrtcm import RTCMReader
+from pyrtcm import exceptions as rte
+from pyubx2 import UBXReader
+from pyubx2 import exceptions as ube
+from pyubx2.ubxtypes_core import UBX_CLASSES
+
+from drivers.types import FixType, GnssFix, LeapSeconds, RawBytes, TimePulse
+
+log = logging.getLogger(__name__)
+
+NS_PER_S = 1_000_000_000
+WEEK_NS = 604_800 * NS_PER_S
+# 1980-01-06T00:00:00Z, the GPS epoch, in Unix seconds.
+GPS_EPOCH_UNIX_S = 315_964_800
+DEFAULT_LEAP_S = 18  # GPS - UTC since 2017-01-01
+
+# A sync word found by the scan: UBX 0xB5 0x62, NMEA '$' + upper-case talker
+# letter, RTCM3 0xD3 + six zero bits (the top of the 10-bit length).
+_SYNC = re.compile(rb"\xb5\x62|\$[A-Z]|\xd3[\x00-\x03]")
+# Bytes that may appear inside an NMEA sentence before its CR LF.
+_NOT_NMEA = re.compile(rb"[^\x20-\x7e]")
+
+# The largest UBX payload a real receiver sends (RXM-RAWX with ~100 signals
+# is ~3.2 kB); a longer length field is a false sync inside other bytes.
+MAX_UBX_PAYLOAD = 8192
+MAX_NMEA_LEN = 1024  # NMEA 0183 says 82; proprietary sentences run longer
+
+_KNOWN_UBX_CLASSES = frozenset(k[0] for k in UBX_CLASSES)  # keys are 1-byte bytes
+
+# NAV-PVT flags3.lastCorrectionAge is an interval code; report its upper end
+# (the conservative age), code 12 means ">= 120 s".
+_CORR_AGE_S = {1: 1.0, 2: 2.0, 3: 5.0, 4: 10.0, 5: 15.0, 6: 20.0, 7: 30.0,
+               8: 45.0, 9: 60.0, 10: 90.0, 11: 120.0, 12: 120.0}
+
+
+@dataclass
+class DecoderCounters:
+    """What the decoder saw. ``skipped_bytes`` = bytes not inside any good frame."""
+
+    bytes_in: int = 0
+    frames_ubx: int = 0
+    frames_nmea: int = 0
+    frames_rtcm: int = 0
+    bad_checksum: int = 0  # frames whose checksum / CRC failed
+    bad_length: int = 0  # UBX headers claiming an impossible payload length
+    truncated: int = 0  # frames cut short (another frame starts inside, or the stream ended)
+    garbage_bytes: int = 0  # bytes outside any frame (noise, wrong baud rate)
+    skipped_bytes: int = 0  # all bytes not part of a good frame (garbage + rejected frames)
+    unknown_messages: int = 0  # good checksum, message type unknown to the libraries
+    parse_errors: int = 0  # good checksum, but the library could not parse the payload
+    reserved_values: int = 0  # e.g. NAV-PVT carrSoln 3 (reserved): treated as no carrier solution
+    duplicate_epochs: int = 0  # a NAV-PVT of an epoch already emitted
+    untimed_epochs: int = 0  # a solution whose GPS time could not be known (no date / week)
+    fixes: int = 0
+    time_pulses: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return asdict(self)
+
+
+@dataclass(frozen=True, slots=True)
+class Frame:
+    """One good frame: protocol, raw bytes, the library's parsed message."""
+
+    protocol: str  # "UBX", "NMEA" or "RTCM3"
+    raw: bytes
+    msg: object  # UBXMessage, NMEAMessage or RTCMMessage
+    identity: str
+    t_mono_ns: int
+
+
+class Framer:
+    """Finds frames in a byte stream fed in chunks; parsing is the libraries'.
+
+    ``feed(data, t_mono_ns)`` yields the :class:`Frame` s completed by the
+    chunk; ``flush()`` ends the stream (a pending partial frame is counted as
+    truncated and the bytes after its sync are rescanned).
+    """
+
+    def __init__(self, counters: DecoderCounters | None = None, *,
+                 parse_rtcm: bool = True):
+        self.counters = counters if counters is not None else DecoderCounters()
+        self.parse_rtcm = parse_rtcm
+        self._buf = bytearray()
+        self._base = 0  # absolute stream offset of _buf[0]
+        self._reject_end = 0  # absolute end of the last rejected frame's span
+        self._last_reject = ""
+
+    def feed(self, data: bytes, t_mono_ns: int) -> Iterator[Frame]:
+        self.counters.bytes_in += len(data)
+        self._buf += data
+        yield from self._scan(t_mono_ns, final=False)
+
+    def flush(self, t_mono_ns: int = 0) -> Iterator[Frame]:
+        yield from self._scan(t_mono_ns, final=True)
+
+    # -- scanning ---------------------------------------------------------
+    def _skip(self, n: int) -> None:
+        """Drop n bytes from the front: rejected-frame bytes or garbage."""
+        start = self._base
+        end = start + n
+        inside = max(0, min(end, self._reject_end) - start)
+        self.counters.skipped_bytes += n
+        self.counters.garbage_bytes += n - inside
+        del self._buf[:n]
+        self._base = end
+
+    def _take(self, n: int) -> bytes:
+        raw = bytes(self._buf[:n])
+        if self._base < self._reject_end and self._last_reject == "checksum":
+            # A good frame begins inside the span the rejected one claimed:
+            # that one was cut short, not corrupted.
+            self.counters.bad_checksum -= 1
+            self.counters.truncated += 1
+            self._last_reject = "truncated"
+        # A good frame here proves any rejected region ended before it.
+        self._reject_end = min(self._reject_end, self._base)
+        del self._buf[:n]
+        self._base += n
+        return raw
+
+    def _reject(self, span: int, kind: str) -> None:
+        """The frame at the front (claiming ``span`` bytes) is bad: count it once, skip its sync byte."""
+        if self._base >= self._reject_end:  # not a false sync inside a frame already rejected
+            self._last_reject = kind
+            if kind == "truncated":
+                self.counters.truncated += 1
+            elif kind == "length":
+                self.counters.bad_length += 1
+            else:
+                self.counters.bad_checksum += 1
+        self._reject_end = max(self._reject_end, self._base + span)
+        self._skip(1)
+
+    def _scan(self, t_mono_ns: int, final: bool) -> Iterator[Frame]:
+        buf = self._buf
+        while buf:
+            m = _SYNC.search(buf)
+            if m is None:
+                # keep a last byte that may begin a sync word split across reads
+                keep = 1 if (not final and buf[-1] in (0xB5, 0x24, 0xD3)) else 0
+                if len(buf) - keep:
+                    self._skip(len(buf) - keep)
+                return
+            if m.start():
+                self._skip(m.start())
+            b0 = buf[0]
+            if b0 == 0xB5:
+                res = self._ubx(t_mono_ns, final)
+            elif b0 == 0x24:
+                res = self._nmea(t_mono_ns, final)
+            else:
+                res = self._rtcm(t_mono_ns, final)
+            if res is None:  # incomplete: wait for more bytes
+                return
+            if res is not True:
+                yield res
+
+    def _incomplete(self, final: bool, claimed: int) -> bool | None:
+        """At the end of the stream a partial frame is truncated, else wait."""
+        if not final:
+            return None
+        self._reject(min(claimed, len(self._buf)), "truncated")
+        return True
+
+    def _ubx(self, t_mono_ns: int, final: bool):
+        buf = self._buf
+        if len(buf) < 6:
+            return self._incomplete(final, 6)
+        length = buf[4] | (buf[5] << 8)
+        if buf[2] not in _KNOWN_UBX_CLASSES:
+            self._skip(1)  # a false sync inside other bytes
+            return True
+        if length > MAX_UBX_PAYLOAD:
+            # a real header with a corrupt length (or a false sync): waiting for
+            # that many bytes would hold up every good frame behind it
+            self._reject(8, "length")
+            return True
+        n = 8 + length
+        if len(buf) < n:
+            return self._incomplete(final, n)
+        try:
+            msg = UBXReader.parse(bytes(buf[:n]))
+        except ube.UBXParseError:
+            self._reject(n, "checksum")  # header, length and checksum are all it checks
+            return True
+        except (ube.UBXMessageError, ube.UBXTypeError, ValueError, TypeError,
+                KeyError, IndexError, OverflowError) as err:
+            # The checksum held, so this is a real frame the library cannot read.
+            self.counters.parse_errors += 1
+            log.debug("UBX frame not parsed: %s", err)
+            self._take(n)
+            return True
+        raw = self._take(n)
+        self.counters.frames_ubx += 1
+        ident = msg.identity
+        if ident.endswith("NOMINAL"):
+            self.counters.unknown_messages += 1
+        return Frame("UBX", raw, msg, ident, t_mono_ns)
+
+    def _nmea(self, t_mono_ns: int, final: bool):
+        buf = self._buf
+        lf = buf.find(b"\n", 1, MAX_NMEA_LEN)
+        end = lf - 1 if lf >= 0 else min(len(buf), MAX_NMEA_LEN)
+        if lf < 0 and end == len(buf) and buf[-1] == 0x0D:
+            end -= 1  # the CR of a CR LF split across reads
+        bad = _NOT_NMEA.search(buf, 1, end)
+        if bad is not None:
+            # a byte no sentence holds before its CR LF: this one was cut short
+            self._reject(bad.start(), "truncated")
+            return True
+        inner = buf.find(b"$", 1, lf if lf >= 0 else MAX_NMEA_LEN)
+        if inner > 0:
+            self._reject(inner, "truncated")
+            return True
+        if lf < 0:
+            if len(buf) >= MAX_NMEA_LEN:
+                self._skip(1)  # no line end within any sentence's length: not NMEA
+                return True
+            return self._incomplete(final, len(buf))
+        n = lf + 1
+        try:
+            msg = NMEAReader.parse(bytes(buf[:n]), validate=1)
+        except nme.NMEAParseError as err:
+            if "checksum" in str(err):
+                self._reject(n, "checksum")
+            else:
+                self.counters.parse_errors += 1
+                self._take(n)
+            return True
+        except (nme.NMEAMessageError, nme.NMEATypeError, ValueError, TypeError,
+                KeyError, IndexError, UnicodeDecodeError) as err:
+            self.counters.parse_errors += 1
+            log.debug("NMEA sentence not parsed: %s", err)
+            self._take(n)
+            return True
+        raw = self._take(n)
+        self.counters.frames_nmea += 1
+        if getattr(msg, "_defsource", None) == DEF_UNKN:
+            self.counters.unknown_messages += 1
+        return Frame("NMEA", raw, msg, msg.identity, t_mono_ns)
+
+    def _rtcm(self, t_mono_ns: int, final: bool):
+        buf = self._buf
+        if len(buf) < 3:
+            return self._incomplete(final, 3)
+        n = 6 + (((buf[1] & 0x03) << 8) | buf[2])
+        if len(buf) < n:
+            return self._incomplete(final, n)
+        raw_view = bytes(buf[:n])
+        try:
+            if self.parse_rtcm:
+                msg = RTCMReader.parse(raw_view)
+                ident = str(msg.identity)
+            else:
+                from pyrtcm import calc_crc24q
+                if calc_crc24q(raw_view):
+                    raise rte.RTCMParseError("RTCM3 message invalid - failed CRC")
+                msg, ident = None, "RTCM3"
+        except rte.RTCMParseError as err:
+            if "CRC" in str(err):
+                self._reject(n, "checksum")
+            else:
+                self.counters.parse_errors += 1
+                self._take(n)
+            return True
+        except (rte.RTCMMessageError, rte.RTCMTypeError, ValueError, TypeError,
+                KeyError, IndexError) as err:
+            self.counters.parse_errors += 1
+            log.debug("RTCM3 frame not parsed: %s", err)
+            self._take(n)
+            return True
+        raw = self._take(n)
+        self.counters.frames_rtcm += 1
+        return Frame("RTCM3", raw, msg, ident, t_mono_ns)
+
+
+# -- time helpers -------------------------------------------------------------
+def gps_ns_from_utc(utc: dt.datetime, leap_s: int) -> int:
+    """GPS time of a UTC instant (naive datetime taken as UTC)."""
+    epoch = dt.datetime(1980, 1, 6)
+    d = utc.replace(tzinfo=None) - epoch
+    return ((d.days * 86_400 + d.seconds + leap_s) * NS_PER_S) + d.microseconds * 1000
+
+
+def utc_ns_from_gps(t_gps_ns: int, leap_s: int) -> int:
+    """Unix UTC nanoseconds of a GPS time."""
+    return t_gps_ns + (GPS_EPOCH_UNIX_S - leap_s) * NS_PER_S
+
+
+def _fix_type_pvt(msg, counters: DecoderCounters) -> FixType:
+    """NAV-PVT fixType / gnssFixOK / carrSoln / diffSoln to a fix type.
+
+    A 2D fix (fixType 2) holds the height at an assumed value: it is not a
+    height measurement, so for this appliance it is no fix. Dead reckoning
+    only (1) and time only (5) are no position fix either.
+    """
+    if not getattr(msg, "gnssFixOk", 0) or msg.fixType not in (3, 4):
+        return FixType.NONE
+    if getattr(msg, "invalidLlh", 0):
+        return FixType.NONE
+    carr = getattr(msg, "carrSoln", 0)
+    if carr == 2:
+        return FixType.RTK_FIXED
+    if carr == 1:
+        return FixType.RTK_FLOAT
+    if carr != 0:
+        counters.reserved_values += 1  # reserved code: no carrier solution claimed
+    return FixType.DGPS if getattr(msg, "diffSoln", 0) else FixType.SINGLE
+
+
+def _float_or_none(v) -> float | None:
+    if v == "" or v is None:
+        return None
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return None
+
+
+class StreamDecoder:
+    """Bytes in, values out: :class:`RawBytes`, :class:`GnssFix`, :class:`TimePulse`, :class:`LeapSeconds`.
+
+    ``feed(data, t_mono_ns)`` returns the list of values the chunk completes,
+    beginning with the chunk itself as RawBytes (``emit_raw``). Never raises
+    on any input. ``leap_s`` is the GPS-UTC offset used for NMEA times (and
+    for dating NAV-PVT before the receiver's week is known) until the
+    receiver reports one.
+    """
+
+    def __init__(self, *, leap_s: int = DEFAULT_LEAP_S, source: str = "gnss",
+                 emit_raw: bool = True, parse_rtcm: bool = True):
+        self.counters = DecoderCounters()
+        self.framer = Framer(self.counters, parse_rtcm=parse_rtcm)
+        self.leap_s = int(leap_s)
+        self.leap_s_from_receiver = False
+        self.source = source
+        self.emit_raw = emit_raw
+        self.last_message_t_mono_ns: int | None = None
+        self._week: int | None = None
+        self._last_fix_t_gps_ns: int | None = None
+        # UBX epoch under assembly: iTOW -> parts
+        self._ubx_itow: int | None = None
+        self._pvt = None
+        self._hp = None
+        self._stream_has_hp = False
+        # NMEA epoch under assembly
+        self._nmea_tod: dt.time | None = None
+        self._gga = None
+        self._gst = None
+        self._stream_has_gst = False
+        self._date: dt.date | None = None
+        self._date_tod: dt.time | None = None
+        self._frame_hooks = []
+
+    def add_frame_hook(self, fn) -> None:
+        """Call ``fn(frame)`` for every good frame (e.g. ACK/NAK watching)."""
+        self._frame_hooks.append(fn)
+
+    def feed(self, data: bytes, t_mono_ns: int) -> list:
+        out: list = []
+        if self.emit_raw and data:
+            out.append(RawBytes(int(t_mono_ns), bytes(data), self.source))
+        try:
+            for frame in self.framer.feed(data, int(t_mono_ns)):
+                self._on_frame(frame, out)
+        except Exception:  # noqa: BLE001 - the contract: nothing leaves the decoder
+            log.exception("GNSS decoder internal error; buffer dropped")
+            self.counters.parse_errors += 1
+            self._reset_framer()
+        return out
+
+    def flush(self, t_mono_ns: int = 0) -> list:
+        """End of stream: count a pending partial frame, emit a pending epoch."""
+        out: list = []
+        try:
+            for frame in self.framer.flush(int(t_mono_ns)):
+                self._on_frame(frame, out)
+            self._emit_ubx(out, t_mono_ns)
+            self._emit_nmea(out, t_mono_ns, force=True)
+        except Exception:  # noqa: BLE001
+            log.exception("GNSS decoder internal error at flush")
+            self.counters.parse_errors += 1
+            self._reset_framer()
+        return out
+
+    def _reset_framer(self) -> None:
+        skipped = len(self.framer._buf)
+        self.counters.skipped_bytes += skipped
+        self.framer = Framer(self.counters, parse_rtcm=self.framer.parse_rtcm)
+
+    # -- dispatch ---------------------------------------------------------
+    def _on_frame(self, frame: Frame, out: list) -> None:
+        self.last_message_t_mono_ns = frame.t_mono_ns
+        for hook in self._frame_hooks:
+            try:
+                hook(frame)
+            except Exception:  # noqa: BLE001 - a hook must not break the stream
+                log.exception("GNSS frame hook failed")
+        if frame.protocol == "UBX":
+            self._on_ubx(frame, out)
+        elif frame.protocol == "NMEA":
+            self._on_nmea(frame, out)
+
+    def _on_ubx(self, frame: Frame, out: list) -> None:
+        msg, ident, t = frame.msg, frame.identity, frame.t_mono_ns
+        if ident == "NAV-PVT":
+            if self._ubx_itow is not None and self._ubx_itow != msg.iTOW:
+                self._emit_ubx(out, t)
+            self._ubx_itow, self._pvt = msg.iTOW, msg
+            if self._hp is not None or not self._stream_has_hp:
+                self._emit_ubx(out, t)
+        elif ident == "NAV-HPPOSLLH":
+            self._stream_has_hp = True
+            if self._ubx_itow is not None and self._ubx_itow != msg.iTOW:
+                self._emit_ubx(out, t)
+            self._ubx_itow, self._hp = msg.iTOW, msg
+            if self._pvt is not None:
+                self._emit_ubx(out, t)
+        elif ident == "NAV-EOE":
+            if self._ubx_itow == msg.iTOW:
+                self._emit_ubx(out, t)
+        elif ident == "NAV-TIMEGPS":
+            if msg.weekValid:
+                self._week = int(msg.week)
+            self._set_leap(int(msg.leapS), bool(msg.leapSValid), t, out)
+        elif ident == "NAV-TIMELS":
+            self._set_leap(int(msg.currLs), bool(msg.validCurrLs), t, out)
+        elif ident == "TIM-TP":
+            self._on_timtp(msg, t, out)
+
+    def _set_leap(self, leap_s: int, valid: bool, t: int, out: list) -> None:
+        if valid:
+            self.leap_s = leap_s
+            self.leap_s_from_receiver = True
+        out.append(LeapSeconds(t, leap_s, valid))
+
+    def _on_timtp(self, msg, t: int, out: list) -> None:
+        # towSubMS comes scaled to ms by pyubx2 (2^-32 ms units on the wire).
+        tow_ns = int(msg.towMS) * 1_000_000 + int(round(float(msg.towSubMS) * 1e6))
+        t_pulse = int(msg.week) * WEEK_NS + tow_ns
+        if getattr(msg, "timeBase", 0) == 1:  # pulse time given in UTC: make it GPS
+            t_pulse += self.leap_s * NS_PER_S
+        q = None if getattr(msg, "qErrInvalid", 0) else int(msg.qErr)
+        self.counters.time_pulses += 1
+        out.append(TimePulse(t, t_pulse, q))
+
+    def _week_for(self, pvt) -> int | None:
+        """GPS week of a NAV-PVT: from NAV-TIMEGPS, else from the PVT's own UTC date."""
+        if getattr(pvt, "validDate", 0) and getattr(pvt, "validTime", 0):
+            try:
+                utc = dt.datetime(pvt.year, pvt.month, pvt.day, pvt.hour, pvt.min, pvt.second)
+            except ValueError:
+                utc = None
+            if utc is not None:
+                approx_ns = gps_ns_from_utc(utc, self.leap_s) + int(pvt.nano)
+                # the week whose start puts iTOW nearest the UTC-derived time
+                return int(round((approx_ns - pvt.iTOW * 1_000_000) / WEEK_NS))
+        return self._week
+
+    def _emit_ubx(self, out: list, t_mono_ns: int) -> None:
+        pvt, hp = self._pvt, self._hp
+        self._ubx_itow, self._pvt, self._hp = None, None, None
+        if pvt is None:
+            return  # HPPOSLLH without NAV-PVT carries no fix type: not a fix
+        week = self._week_for(pvt)
+        if week is None:
+            self.counters.untimed_epochs += 1
+            return
+        t_gps = week * WEEK_NS + int(pvt.iTOW) * 1_000_000
+        if t_gps == self._last_fix_t_gps_ns:
+            self.counters.duplicate_epochs += 1  # the same epoch sent again
+            return
+        self._last_fix_t_gps_ns = t_gps
+        fix = _fix_type_pvt(pvt, self.counters)
+        use_hp = hp is not None and hp.iTOW == pvt.iTOW and not getattr(hp, "invalidLlh", 0)
+        src = "NAV-PVT+NAV-HPPOSLLH" if use_hp else "NAV-PVT"
+        p = hp if use_hp else pvt
+        age = _CORR_AGE_S.get(int(getattr(pvt, "lastCorrectionAge", 0) or 0))
+        self.counters.fixes += 1
+        out.append(GnssFix(
+            t_gps_ns=t_gps, t_mono_ns=int(t_mono_ns), fix_type=fix,
+            height_m=float(p.height) * 1e-3, sigma_v_m=float(p.vAcc) * 1e-3,
+            height_msl_m=float(p.hMSL) * 1e-3, lat_deg=float(p.lat), lon_deg=float(p.lon),
+            sigma_h_m=float(p.hAcc) * 1e-3, num_sats=int(pvt.numSV),
+            correction_age_s=age, source=src))
+
+    # -- NMEA ---------------------------------------------------------------
+    def _on_nmea(self, frame: Frame, out: list) -> None:
+        msg, t = frame.msg, frame.t_mono_ns
+        mid = msg.msgID
+        if mid == "ZDA":
+            if msg.year and msg.month and msg.day and isinstance(msg.time, dt.time):
+                try:
+                    self._date = dt.date(int(msg.year), int(msg.month), int(msg.day))
+                    self._date_tod = msg.time
+                except ValueError:
+                    pass
+        elif mid == "RMC":
+            if isinstance(getattr(msg, "date", None), dt.date) and isinstance(msg.time, dt.time):
+                self._date, self._date_tod = msg.date, msg.time
+        elif mid == "GGA":
+            if not isinstance(msg.time, dt.time):
+                return
+            if self._gga is not None and self._nmea_tod != msg.time:
+                self._emit_nmea(out, t, force=True)
+            self._nmea_tod, self._gga = msg.time, msg
+            if self._gst is not None and self._gst.time != msg.time:
+                self._gst = None
+        elif mid == "GST":
+            self._stream_has_gst = True
+            if isinstance(msg.time, dt.time):
+                if self._gga is not None and self._nmea_tod != msg.time:
+                    self._emit_nmea(out, t, force=True)
+                self._gst = msg
+        else:
+            return
+        self._emit_nmea(out, t, force=False)
+
+    def _nmea_datetime(self, tod: dt.time) -> dt.datetime | None:
+        if self._date is None or self._date_tod is None:
+            return None
+        day = self._date
+        sec = lambda x: x.hour * 3600 + x.minute * 60 + x.second  # noqa: E731
+        d = sec(tod) - sec(self._date_tod)
+        if d < -43_200:  # the GGA is past midnight of the known date
+            day += dt.timedelta(days=1)
+        elif d > 43_200:
+            day -= dt.timedelta(days=1)
+        return dt.datetime.combine(day, tod.replace(tzinfo=None))
+
+    def _emit_nmea(self, out: list, t_mono_ns: int, force: bool) -> None:
+        gga = self._gga
+        if gga is None:
+            return
+        gst = self._gst if (self._gst is not None and self._gst.time == self._nmea_tod) else None
+        when = self._nmea_datetime(self._nmea_tod)
+        complete = when is not None and (gst is not None or not self._stream_has_gst)
+        if not (complete or force):
+            return
+        self._gga, self._gst, self._nmea_tod = None, None, None
+        if when is None:
+            self.counters.untimed_epochs += 1
+            return
+        quality = int(gga.quality) if gga.quality != "" else 0
+        fix = FixType.from_gga_quality(quality)
+        alt, sep = _float_or_none(gga.alt), _float_or_none(gga.sep)
+        height = alt + sep if (alt is not None and sep is not None) else (alt if alt is not None else float("nan"))
+        if alt is None:
+            fix = FixType.NONE
+        src = "GGA+GST" if gst is not None else "GGA"
+        self.counters.fixes += 1
+        out.append(GnssFix(
+            t_gps_ns=gps_ns_from_utc(when, self.leap_s), t_mono_ns=int(t_mono_ns),
+            fix_type=fix, height_m=height,
+            sigma_v_m=_float_or_none(gst.stdAlt) if gst is not None else None,
+            height_msl_m=alt, lat_deg=_float_or_none(gga.lat), lon_deg=_float_or_none(gga.lon),
+            sigma_h_m=(None if gst is None or _float_or_none(gst.stdLat) is None
+                       or _float_or_none(gst.stdLong) is None
+                       else (float(gst.stdLat) ** 2 + float(gst.stdLong) ** 2) ** 0.5),
+            num_sats=int(gga.numSV) if gga.numSV != "" else None,
+            correction_age_s=_float_or_none(gga.diffAge), source=src))
+
+
+def strip_gpsd_header(data: bytes) -> bytes:
+    """Drop the '#' comment lines gpsd test logs begin with (before the first binary byte)."""
+    pos = 0
+    while data.startswith(b"#", pos):
+        nl = data.find(b"\n", pos)
+        if nl < 0:
+            return b""
+        pos = nl + 1
+    return data[pos:]
+
+
+def decode_bytes(data: bytes, chunk: int = 4096, t_mono_ns: int = 0,
+                 **kwargs) -> tuple[list, DecoderCounters]:
+    """Decode a whole capture (for tests, replay and tools); RawBytes left out."""
+    dec = StreamDecoder(emit_raw=False, **kwargs)
+    out: list = []
+    for i in range(0, len(data), chunk):
+        out += dec.feed(data[i:i + chunk], t_mono_ns)
+    out += dec.flush(t_mono_ns)
+    return out, dec.counters

@@ -1,0 +1,315 @@
+"""Golden tests of the GNSS decoder on real captures (tests/data/gnss, copied
+from ../shared/data/gnss; see its README for where each file comes from).
+
+gpsd's ``.chk`` files are an independent answer: its decoder's JSON output
+for the same bytes. pyubx2's own stream reader is a second one for the
+framing of clean captures.
+"""
+from __future__ import annotations
+
+import datetime as dt
+import io
+import json
+import random
+from pathlib import Path
+
+import pytest
+from pyubx2 import UBXMessage, UBXReader
+
+from drivers.gnss.decode import (Framer, StreamDecoder, decode_bytes, strip_gpsd_header,
+                                 utc_ns_from_gps)
+from drivers.types import FixType, GnssFix, LeapSeconds, RawBytes, TimePulse
+
+DATA = Path(__file__).resolve().parents[1] / "data" / "gnss"
+CAPTURES = sorted(p.name for p in DATA.iterdir() if not p.name.endswith(".chk"))
+CHECKED = ["ublox-zed-f9p-hp.log", "ublox-zed-f9p-rtk.log", "nmea-rtk.log"]
+
+
+def load(name: str) -> bytes:
+    return strip_gpsd_header((DATA / name).read_bytes())
+
+
+def fixes_of(values) -> list[GnssFix]:
+    return [v for v in values if isinstance(v, GnssFix)]
+
+
+def gpsd_tpvs(name: str) -> list[dict]:
+    out = []
+    for line in (DATA / (name + ".chk")).read_text().splitlines():
+        if line.startswith('{"class":"TPV"') and '"time"' in line:
+            out.append(json.loads(line))
+    return out
+
+
+def iso_to_utc_ns(s: str) -> int:
+    t = dt.datetime.fromisoformat(s.replace("Z", "+00:00"))
+    return int(t.timestamp()) * 1_000_000_000 + t.microsecond * 1000
+
+
+def gpsd_fix_type(tpv: dict) -> FixType:
+    """gpsd's mode/status (gps.h STATUS_*) in our terms."""
+    if tpv["mode"] < 3:
+        return FixType.NONE
+    return {2: FixType.DGPS, 3: FixType.RTK_FIXED, 4: FixType.RTK_FLOAT}.get(
+        tpv.get("status", 1), FixType.SINGLE)
+
+
+def test_every_capture_is_copied():
+    shared = Path("/work/shared/data/gnss")
+    if shared.is_dir():
+        assert sorted(p.name for p in shared.iterdir()) == sorted(p.name for p in DATA.iterdir())
+    assert len(CAPTURES) == 15
+
+
+@pytest.mark.parametrize("name", CHECKED)
+def test_decoder_gives_gpsds_answers(name):
+    values, counters = decode_bytes(load(name))
+    fixes = fixes_of(values)
+    leaps = [v.leap_s for v in values if isinstance(v, LeapSeconds) and v.valid]
+    leap_s = leaps[-1] if leaps else 18
+    ours = {utc_ns_from_gps(f.t_gps_ns, leap_s): f for f in fixes}
+    tpvs = gpsd_tpvs(name)
+    assert len(tpvs) >= 9
+    for tpv in tpvs:
+        fix = ours.get(iso_to_utc_ns(tpv["time"]))
+        assert fix is not None, f"{name}: no fix at gpsd's {tpv['time']}"
+        # gpsd prints heights rounded to 1 mm (sometimes 0.1 mm)
+        assert fix.height_m == pytest.approx(tpv["altHAE"], abs=5.1e-4), tpv["time"]
+        assert fix.height_msl_m == pytest.approx(tpv["altMSL"], abs=5.1e-4), tpv["time"]
+        assert fix.fix_type == gpsd_fix_type(tpv), tpv["time"]
+        if "epv" in tpv:
+            assert fix.sigma_v_m == pytest.approx(tpv["epv"], abs=5.1e-4)
+        if "dgpsAge" in tpv:
+            assert fix.correction_age_s == pytest.approx(tpv["dgpsAge"])
+        if "leapseconds" in tpv:
+            assert leap_s == tpv["leapseconds"]
+    # gpsd skips at most the first epoch (it has no time for it yet)
+    assert len(tpvs) <= len(fixes) <= len(tpvs) + 1
+    assert counters.bad_checksum == counters.truncated == counters.parse_errors == 0
+
+
+def test_hppos_gives_tenth_mm_height():
+    fixes = fixes_of(decode_bytes(load("ublox-zed-f9p-hp.log"))[0])
+    # the first epoch comes before the stream has shown an HPPOSLLH
+    assert all(f.source == "NAV-PVT+NAV-HPPOSLLH" for f in fixes[1:])
+    # the 0.1 mm digit is there (NAV-PVT alone has whole mm)
+    assert any(round(f.height_m * 1e4) % 10 for f in fixes)
+
+
+@pytest.mark.parametrize("name", CAPTURES)
+def test_framer_finds_the_frames_pyubx2s_reader_finds(name):
+    """On every capture, the frames found equal pyubx2's own stream reader's.
+
+    (On nav_pvt_corrupted, BADCK2 and nmeabadck pyubx2 drops the same frames.)
+    """
+    data = load(name)
+    ref = [raw for raw, _ in UBXReader(io.BytesIO(data), protfilter=7, quitonerror=0)]
+    chunks = (1, 7, 4096) if len(data) < 40_000 else (61, 4096)
+    for chunk in chunks:  # the chunking of reads must not matter
+        fr = Framer()
+        mine = []
+        for i in range(0, len(data), chunk):
+            mine += [f.raw for f in fr.feed(data[i:i + chunk], i)]
+        mine += [f.raw for f in fr.flush()]
+        assert mine == ref, (name, chunk)
+        assert fr.counters.skipped_bytes == len(data) - sum(map(len, ref))
+
+
+@pytest.mark.parametrize("name", CAPTURES)
+def test_every_capture_decodes_without_exception(name):
+    values, c = decode_bytes(load(name), chunk=97)
+    assert c.bytes_in == len(load(name))
+    assert c.frames_ubx + c.frames_nmea + c.frames_rtcm > 0
+    for f in fixes_of(values):
+        assert f.t_gps_ns > 1_000_000_000 * 86400 * 365 * 20  # after 2000: a real date
+        assert isinstance(f.fix_type, FixType)
+
+
+def test_badck2_rejects_exactly_the_bad_frame():
+    _, c = decode_bytes(load("pygpsdata-BADCK2.log"))
+    assert c.bad_checksum == 1
+    assert c.skipped_bytes == 532  # the one frame with a bad checksum
+    assert c.frames_ubx == 25
+    assert c.truncated == c.garbage_bytes == 0
+
+
+def test_nmeabadck_rejects_lines_one_and_three():
+    data = load("pygpsdata-nmeabadck.log")
+    lines = data.splitlines(keepends=True)
+    fr = Framer()
+    good = list(fr.feed(data, 0)) + list(fr.flush())
+    assert [f.raw for f in good] == [lines[1]]
+    assert fr.counters.bad_checksum == 2
+    assert fr.counters.skipped_bytes == len(lines[0]) + len(lines[2])
+
+
+def test_corrupted_nav_pvt_stream():
+    """Frame 2 has a corrupt length (0x5c5c), frame 3 is cut off by the end of file."""
+    values, c = decode_bytes(load("nav_pvt_corrupted.ubx"))
+    assert len(fixes_of(values)) == 1
+    assert c.bad_length == 1 and c.truncated == 1
+    assert c.skipped_bytes == 296 - 100
+
+
+def test_corrupt_length_does_not_swallow_following_frames():
+    data = load("nav_pvt_corrupted.ubx")
+    good = data[:100]
+    # pyubx2's reader would wait for 23 kB here; we must find the good frame after it
+    values, c = decode_bytes(data[100:200] + good + good)
+    assert len(fixes_of(values)) == 1  # same iTOW twice: one epoch
+    assert c.frames_ubx == 2 and c.bad_length == 1
+
+
+# NAV-PVT fixType x carrSoln as u-blox's interface description defines them.
+FIX_TABLE = {
+    (0, 0): FixType.NONE, (1, 0): FixType.NONE, (2, 0): FixType.NONE,
+    (3, 0): FixType.DGPS, (4, 0): FixType.DGPS,
+    (0, 1): FixType.NONE, (1, 1): FixType.NONE, (2, 1): FixType.NONE,
+    (3, 1): FixType.RTK_FLOAT, (4, 1): FixType.RTK_FLOAT,
+    (0, 3): FixType.NONE, (1, 3): FixType.NONE, (2, 3): FixType.NONE,
+    (3, 3): FixType.DGPS, (4, 3): FixType.DGPS,  # 3 is reserved: no carrier solution
+}
+
+
+def test_fix_types_and_reserved_carrsoln():
+    data = load("nav_pvt_fix_type.ubx")
+    got = []
+    for raw, msg in UBXReader(io.BytesIO(data)):
+        dec = StreamDecoder(emit_raw=False)
+        (fix,) = fixes_of(dec.feed(raw, 0) + dec.flush())
+        key = (msg.fixType, msg.carrSoln)
+        expected = FIX_TABLE[key] if msg.diffSoln else (
+            FixType.SINGLE if FIX_TABLE[key] == FixType.DGPS else FIX_TABLE[key])
+        assert fix.fix_type == expected, key
+        got.append(dec.counters.reserved_values)
+    assert sum(got) == 2  # the two 3D-capable fixes carrying carrSoln 3
+
+
+def _pvt(itow_ms: int, carr: int = 2, height_mm: int = 10_000, **kw) -> bytes:
+    return UBXMessage("NAV", "NAV-PVT", 0, iTOW=itow_ms, year=2026, month=1, day=8,
+                      hour=11, min=46, second=22, validDate=1, validTime=1, fixType=3,
+                      gnssFixOk=1, diffSoln=1, carrSoln=carr, numSV=21, height=height_mm,
+                      hMSL=height_mm - 40_000, vAcc=14, hAcc=10, **kw).serialize()
+
+
+def _hp(itow_ms: int) -> bytes:
+    return UBXMessage("NAV", "NAV-HPPOSLLH", 0, iTOW=itow_ms, height=10_001, _HPheight=0.35,
+                      hMSL=-29_999, _HPhMSL=0.35, vAcc=14.2, hAcc=10.1).serialize()
+
+
+def test_rtk_fixed_and_hppos_epoch_assembly():
+    itow = 388_000_050
+    dec = StreamDecoder()
+    # Until the stream has shown an HPPOSLLH, NAV-PVT alone makes the fix.
+    (first,) = fixes_of(dec.feed(_pvt(itow), 5))
+    assert first.source == "NAV-PVT" and first.height_m == pytest.approx(10.0)
+    assert fixes_of(dec.feed(_hp(itow), 6)) == []
+    # From now on the epoch waits for its HPPOSLLH, fed here in two reads.
+    hp = _hp(itow + 50)
+    assert fixes_of(dec.feed(_pvt(itow + 50), 7)) == []
+    assert fixes_of(dec.feed(hp[:10], 8)) == []
+    (fix,) = fixes_of(dec.feed(hp[10:], 9))
+    assert fix.source == "NAV-PVT+NAV-HPPOSLLH"
+    assert fix.fix_type == FixType.RTK_FIXED
+    assert fix.height_m == pytest.approx(10.0013, abs=1e-9)
+    assert fix.height_msl_m == pytest.approx(-29.9987, abs=1e-9)
+    assert fix.sigma_v_m == pytest.approx(0.0142)
+    assert fix.num_sats == 21
+    assert fix.t_mono_ns == 9  # the read that completed the epoch
+    assert divmod(fix.t_gps_ns, 604_800 * 10**9) == (2400, (itow + 50) * 10**6)
+
+
+def test_epoch_without_its_hppos_is_emitted_at_the_next_epoch():
+    dec = StreamDecoder(emit_raw=False)
+    dec.feed(_pvt(1000) + _hp(1000), 1)
+    assert fixes_of(dec.feed(_pvt(1050), 2)) == []
+    (late,) = fixes_of(dec.feed(_pvt(1100), 3))
+    assert late.source == "NAV-PVT" and late.t_gps_ns % 10**9 == 50_000_000
+
+
+def test_time_pulse_and_leap_seconds():
+    tp = UBXMessage("TIM", "TIM-TP", 0, towMS=389_000_000, towSubMS=0, qErr=-1234,
+                    week=2400).serialize()
+    tg = UBXMessage("NAV", "NAV-TIMEGPS", 0, iTOW=388_999_000, week=2400, leapS=18,
+                    towValid=1, weekValid=1, leapSValid=1).serialize()
+    bad = UBXMessage("NAV", "NAV-TIMEGPS", 0, iTOW=388_999_000, week=2400, leapS=17,
+                     towValid=1, weekValid=1, leapSValid=0).serialize()
+    dec = StreamDecoder(leap_s=16, emit_raw=False)
+    out = dec.feed(bad, 1)
+    assert out == [LeapSeconds(1, 17, False)] and dec.leap_s == 16  # invalid: not adopted
+    out = dec.feed(tg + tp, 2)
+    assert out[0] == LeapSeconds(2, 18, True) and dec.leap_s == 18
+    assert out[1] == TimePulse(2, 2400 * 604_800 * 10**9 + 389_000_000 * 10**6, -1234)
+
+
+def test_garbage_and_truncation_never_raise_and_are_counted():
+    rng = random.Random(3)
+    clean = load("ublox-zed-f9p-hp.log")
+    ref_fixes = len(fixes_of(decode_bytes(clean)[0]))
+    noisy = bytearray()
+    for i in range(0, len(clean), 300):
+        noisy += clean[i:i + 300]
+        noisy += bytes(rng.randrange(256) for _ in range(rng.randrange(0, 40)))
+    values, c = decode_bytes(bytes(noisy), chunk=61)
+    assert c.skipped_bytes >= len(noisy) - len(clean)
+    assert len(fixes_of(values)) >= ref_fixes // 2  # most epochs survive
+    # pure noise: nothing decoded, every byte accounted for, no exception
+    noise = bytes(rng.randrange(256) for _ in range(20000))
+    fr = Framer()
+    frames = list(fr.feed(noise, 0)) + list(fr.flush())
+    assert fr.counters.skipped_bytes == len(noise) - sum(len(f.raw) for f in frames)
+    assert fixes_of(decode_bytes(noise)[0]) == []
+
+
+def test_wrong_baud_rate_garbage_is_counted_as_garbage():
+    # What 115200 baud bytes look like read at 9600: mostly 0x00/0x80/0xf8-ish noise.
+    noise = bytes([0x00, 0x80, 0xF8, 0xFE, 0xE0, 0x78] * 500)
+    good = load("nmea-rtk.log")[:2000]
+    values, c = decode_bytes(noise + good)
+    assert c.garbage_bytes >= len(noise)
+    assert len(fixes_of(values)) >= 5
+
+
+def test_unknown_messages_counted():
+    from pyubx2 import calc_checksum
+    body = b"\x01\x77\x02\x00\x01\x02"  # NAV class, an id u-blox has not defined
+    unknown = b"\xb5\x62" + body + calc_checksum(body)
+    nmea = b"$GPXYZ,1,2*"
+    cs = 0
+    for b in nmea[1:-1]:
+        cs ^= b
+    nmea += b"%02X\r\n" % cs
+    _, c = decode_bytes(unknown + nmea)
+    assert c.unknown_messages == 2
+    assert c.skipped_bytes == 0
+
+
+def test_nmea_epoch_uses_gst_and_zda():
+    values, c = decode_bytes(load("ublox-zed-f9p-nmea.log"))
+    fixes = fixes_of(values)
+    assert len(fixes) == 29  # README: 29 epochs
+    assert all(f.fix_type == FixType.SINGLE for f in fixes)
+    assert all(f.source == "GGA+GST" for f in fixes[1:])
+    assert fixes[1].sigma_v_m is not None and fixes[1].sigma_v_m > 0
+    # consecutive epochs one second apart in GPS time
+    dts = {b.t_gps_ns - a.t_gps_ns for a, b in zip(fixes, fixes[1:])}
+    assert dts == {1_000_000_000}
+    # 2019-04-12 00:39:56 UTC + 18 s
+    first = dt.datetime(2019, 4, 12, 0, 39, 56, tzinfo=dt.timezone.utc)
+    assert utc_ns_from_gps(fixes[0].t_gps_ns, 18) == int(first.timestamp()) * 10**9
+
+
+def test_rtcm_frames_counted_in_base_station_capture():
+    _, c = decode_bytes(load("pygpsdata-rtcm3.log"))
+    assert c.frames_rtcm == 1106
+    assert c.bad_checksum == 0
+
+
+def test_raw_bytes_pass_through_exactly():
+    data = load("pygpsdata-MIXED.log")
+    dec = StreamDecoder()
+    raws = []
+    for i in range(0, len(data), 333):
+        raws += [v for v in dec.feed(data[i:i + 333], i) if isinstance(v, RawBytes)]
+    assert b"".join(r.data for r in raws) == data
+    assert [r.t_mono_ns for r in raws] == list(range(0, len(data), 333))
