@@ -30,6 +30,8 @@ import struct
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
 from .alarms import THRESHOLD_SPECS, AlarmThresholds
 
 MAX_READ_REGISTERS = 125      # Modbus limit for functions 03/04
@@ -319,7 +321,9 @@ class RegisterCodec:
         regs = list(current[:HOLDING_REGISTER_COUNT])
         regs[address:end] = values
         decoded = dict(zip((p.name for p in HOLDING_POINTS), self._holding.unpack(regs)))
-        return {p.name: decoded[p.name] for p in HOLDING_POINTS if address <= p.address < end}
+        # float32 -> shortest decimal that round-trips, so 0.2 persists as 0.2
+        return {p.name: float(str(np.float32(decoded[p.name])))
+                for p in HOLDING_POINTS if address <= p.address < end}
 
     def decode_holding_registers(self, regs: Sequence[int]) -> dict[str, float]:
         if len(regs) != HOLDING_REGISTER_COUNT:

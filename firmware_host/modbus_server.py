@@ -1,0 +1,556 @@
+"""The SCADA export: a pymodbus server over TCP and/or RTU serving the register map.
+
+Built on pymodbus' ``SimDevice``/``SimData`` datastore (the older
+``ModbusSlaveContext`` family is deprecated in 3.16). Registers are not
+pushed into the datastore at publish time; instead the device's ``action``
+hook, which pymodbus awaits on the event loop right before it slices the
+registers for a response, copies in the image of the latest snapshot. A
+response is therefore always cut from one snapshot (one ``t_gps_ns``), and a
+producer publishing at 1 kHz costs nothing until somebody reads.
+
+In front of pymodbus sits a small request check, because SCADA robustness is
+decided by the corner cases:
+
+- function codes other than 02, 03, 04 (and 06, 16 when writes are enabled)
+  get exception 01 with the request's own function code (pymodbus would
+  answer an unknown code with function 0x80);
+- a wrong quantity or byte count gets 03, an address outside the map 02, a
+  write that splits a float32 02, a threshold outside its range 03;
+- a TCP frame whose MBAP header is impossible (protocol id not 0, length
+  outside 2..254) closes that connection: Modbus/TCP has no resync marker,
+  so the rest of the stream cannot be trusted. Other connections go on;
+- on RTU a frame for another unit id (or a broadcast) gets silence, as the
+  bus requires; the TCP server answers any unit id (the spec's advice for
+  a device addressed by its IP address).
+
+Thread model: the server runs on one asyncio loop, either the caller's
+(:meth:`ModbusExport.start_async`) or its own thread
+(:meth:`ModbusExport.start`). :class:`~firmware_host.live_state.LiveState`
+and :class:`~firmware_host.alarms.ThresholdStore` are the only objects
+shared with other threads, and both are thread-safe.
+"""
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import ipaddress
+import logging
+import os
+import struct
+import threading
+from collections import Counter
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+from pymodbus.constants import ExcCodes
+from pymodbus.framer import FramerRTU, FramerType
+from pymodbus.pdu import DecodePDU, ExceptionResponse
+from pymodbus.server import ModbusSerialServer, ModbusTcpServer
+from pymodbus.server.requesthandler import ServerRequestHandler
+from pymodbus.simulator import DataType, SimData, SimDevice
+
+from .alarms import ThresholdError, ThresholdStore
+from .errors import ConfigError, MidspanError
+from .live_state import LiveState
+from .modbus_map import (
+    DISCRETE_INPUT_COUNT, HOLDING_REGISTER_COUNT, INPUT_REGISTER_COUNT, MAX_READ_BITS,
+    MAX_READ_REGISTERS, MAX_WRITE_REGISTERS, MisalignedAccess, RegisterCodec, RegisterImage,
+    WordOrder, word_order,
+)
+
+log = logging.getLogger(__name__)
+
+READ_FUNCTIONS = (2, 3, 4)
+WRITE_FUNCTIONS = (6, 16)
+_TABLE_OF_FUNCTION = {2: DISCRETE_INPUT_COUNT, 3: HOLDING_REGISTER_COUNT, 4: INPUT_REGISTER_COUNT,
+                      6: HOLDING_REGISTER_COUNT, 16: HOLDING_REGISTER_COUNT}
+_PARITIES = ("N", "E", "O")
+
+
+class ModbusError(MidspanError):
+    """The Modbus export cannot start (port in use, serial device missing, ...)."""
+
+
+# ---- configuration ---------------------------------------------------------
+
+@dataclass(frozen=True)
+class TcpConfig:
+    enabled: bool = True
+    bind: str = "127.0.0.1"
+    port: int = 5020          # 502 on a box, via CAP_NET_BIND_SERVICE in the unit file
+
+
+@dataclass(frozen=True)
+class RtuConfig:
+    enabled: bool = False
+    port: str = "/dev/ttyAMA0"
+    baudrate: int = 19200
+    parity: str = "E"         # Modbus over serial line spec: even parity is the default
+    stopbits: int = 1
+    bytesize: int = 8
+    unit_id: int = 1
+
+
+@dataclass(frozen=True)
+class ModbusConfig:
+    """The ``modbus`` section of the appliance configuration (see :meth:`from_dict`)."""
+
+    tcp: TcpConfig = field(default_factory=TcpConfig)
+    rtu: RtuConfig = field(default_factory=RtuConfig)
+    word_order: WordOrder = WordOrder.ABCD
+    allow_writes: bool = False
+    allowed_clients: tuple[str, ...] = ()       # IPs or CIDR networks; empty = anyone
+    thresholds_file: str | None = None          # where written thresholds persist
+    thresholds: Mapping[str, float] = field(default_factory=dict)  # initial values
+
+    @classmethod
+    def from_dict(cls, d: Mapping | None, where: str = "modbus") -> "ModbusConfig":
+        """Parse and check a config mapping; :class:`ConfigError` names the key that is wrong."""
+        d = dict(d or {})
+        _no_unknown(d, cls, where)
+        tcp = _sub(d.get("tcp"), TcpConfig, f"{where}.tcp")
+        rtu = _sub(d.get("rtu"), RtuConfig, f"{where}.rtu")
+        _check(isinstance(tcp.port, int) and 0 <= tcp.port <= 65535, f"{where}.tcp.port", tcp.port, "0..65535")
+        _check(isinstance(tcp.bind, str) and tcp.bind != "", f"{where}.tcp.bind", tcp.bind, "an IP address")
+        _check(isinstance(rtu.baudrate, int) and rtu.baudrate > 0, f"{where}.rtu.baudrate", rtu.baudrate, "a positive integer")
+        _check(rtu.parity in _PARITIES, f"{where}.rtu.parity", rtu.parity, "N, E or O")
+        _check(rtu.stopbits in (1, 2), f"{where}.rtu.stopbits", rtu.stopbits, "1 or 2")
+        _check(rtu.bytesize in (7, 8), f"{where}.rtu.bytesize", rtu.bytesize, "7 or 8")
+        _check(isinstance(rtu.unit_id, int) and 1 <= rtu.unit_id <= 247, f"{where}.rtu.unit_id", rtu.unit_id, "1..247")
+        try:
+            order = word_order(d.get("word_order", "ABCD"))
+        except ValueError as exc:
+            raise ConfigError(f"{where}.word_order: {exc}") from None
+        clients = d.get("allowed_clients", ()) or ()
+        _check(isinstance(clients, (list, tuple)), f"{where}.allowed_clients", clients, "a list of IP addresses or networks")
+        for c in clients:
+            try:
+                ipaddress.ip_network(str(c), strict=False)
+            except ValueError:
+                raise ConfigError(f"{where}.allowed_clients: {c!r} is not an IP address or network") from None
+        writes = d.get("allow_writes", False)
+        _check(isinstance(writes, bool), f"{where}.allow_writes", writes, "true or false")
+        tfile = d.get("thresholds_file")
+        _check(tfile is None or isinstance(tfile, (str, os.PathLike)), f"{where}.thresholds_file", tfile, "a path")
+        th = d.get("thresholds", {}) or {}
+        _check(isinstance(th, Mapping), f"{where}.thresholds", th, "a mapping of threshold name to value")
+        return cls(tcp=tcp, rtu=rtu, word_order=order, allow_writes=writes,
+                   allowed_clients=tuple(str(c) for c in clients),
+                   thresholds_file=None if tfile is None else os.fspath(tfile), thresholds=dict(th))
+
+
+def _no_unknown(d: Mapping, cls, where: str) -> None:
+    known = {f.name for f in dataclasses.fields(cls)}
+    for k in d:
+        if k not in known:
+            raise ConfigError(f"{where}: unknown key {k!r}; known: {', '.join(sorted(known))}")
+
+
+def _sub(d, cls, where: str):
+    if d is None:
+        return cls()
+    if not isinstance(d, Mapping):
+        raise ConfigError(f"{where}: expected a mapping, got {d!r}")
+    _no_unknown(d, cls, where)
+    return cls(**d)
+
+
+def _check(ok: bool, key: str, value, allowed: str) -> None:
+    if not ok:
+        raise ConfigError(f"{key}: {value!r} is not allowed; expected {allowed}")
+
+
+# ---- request checks (pure) --------------------------------------------------
+
+def check_request_pdu(pdu: bytes, *, writes_enabled: bool) -> int | None:
+    """The Modbus exception code a request PDU (function code + data) deserves, or None if pymodbus may serve it.
+
+    Quantity and byte-count errors are 03 and addresses outside the map 02,
+    as the Modbus application protocol (section 6) specifies for each function.
+    """
+    if not pdu:
+        return ExcCodes.ILLEGAL_FUNCTION
+    fc = pdu[0]
+    if fc not in READ_FUNCTIONS and not (writes_enabled and fc in WRITE_FUNCTIONS):
+        return ExcCodes.ILLEGAL_FUNCTION
+    size = _TABLE_OF_FUNCTION[fc]
+    if fc in READ_FUNCTIONS:
+        if len(pdu) != 5:
+            return ExcCodes.ILLEGAL_VALUE
+        address, count = struct.unpack(">HH", pdu[1:5])
+        if not 1 <= count <= (MAX_READ_BITS if fc == 2 else MAX_READ_REGISTERS):
+            return ExcCodes.ILLEGAL_VALUE
+        return ExcCodes.ILLEGAL_ADDRESS if address + count > size else None
+    if fc == 6:
+        if len(pdu) != 5:
+            return ExcCodes.ILLEGAL_VALUE
+        address = struct.unpack(">H", pdu[1:3])[0]
+        return ExcCodes.ILLEGAL_ADDRESS if address >= size else None
+    # fc 16
+    if len(pdu) < 6:
+        return ExcCodes.ILLEGAL_VALUE
+    address, count, nbytes = struct.unpack(">HHB", pdu[1:6])
+    if not 1 <= count <= MAX_WRITE_REGISTERS or nbytes != 2 * count or len(pdu) != 6 + nbytes:
+        return ExcCodes.ILLEGAL_VALUE
+    return ExcCodes.ILLEGAL_ADDRESS if address + count > size else None
+
+
+def rtu_request_frame(buf: bytes) -> tuple[int, int, bytes] | None:
+    """(frame length, unit id, PDU) of a complete, CRC-valid request of a supported function at the start of ``buf``."""
+    if len(buf) < 4:
+        return None
+    fc = buf[1]
+    if fc in (2, 3, 4, 6):
+        size = 8
+    elif fc == 16 and len(buf) >= 7:
+        size = 9 + buf[6]
+    else:
+        return None
+    if len(buf) < size or not FramerRTU.check_CRC(buf[:size - 2], int.from_bytes(buf[size - 2:size], "big")):
+        return None
+    return size, buf[0], buf[1:size - 2]
+
+
+def _rtu_encode(unit: int, pdu: bytes) -> bytes:
+    frame = bytes((unit,)) + pdu
+    return frame + FramerRTU.compute_CRC(frame).to_bytes(2, "big")
+
+
+# ---- the server -------------------------------------------------------------
+
+@dataclass
+class ModbusStats:
+    """Counters for supervision (read them from any thread; they are only incremented on the loop)."""
+
+    requests: int = 0
+    exceptions: Counter = field(default_factory=Counter)   # exception code -> count
+    rejected_connections: int = 0
+    dropped_frames: int = 0
+    other_unit_frames: int = 0
+    threshold_writes: int = 0
+
+
+class ModbusExport:
+    """The appliance's Modbus server(s).
+
+    ``ModbusExport(config, live_state, thresholds=store)`` then either
+    ``start()``/``stop()`` (own thread) or ``await start_async()``/
+    ``await stop_async()`` (caller's loop). Also a context manager.
+    """
+
+    def __init__(self, config: ModbusConfig | Mapping | None, live: LiveState,
+                 thresholds: ThresholdStore | None = None) -> None:
+        self.config = config if isinstance(config, ModbusConfig) else ModbusConfig.from_dict(config)
+        if not (self.config.tcp.enabled or self.config.rtu.enabled):
+            raise ConfigError("modbus: neither tcp.enabled nor rtu.enabled is set")
+        self.live = live
+        self.thresholds = thresholds if thresholds is not None else ThresholdStore(
+            self.config.thresholds_file, self.config.thresholds)
+        self.codec = RegisterCodec(self.config.word_order)
+        self._networks = tuple(ipaddress.ip_network(c, strict=False) for c in self.config.allowed_clients)
+        self.stats = ModbusStats()
+        self._decoder = DecodePDU(True)
+        # Only the functions this device implements reach pymodbus' decoder
+        # (the RTU framer uses it to find frame boundaries, too).
+        self._decoder.pdu_table = {fc: DecodePDU.pdu_table[fc] for fc in READ_FUNCTIONS + WRITE_FUNCTIONS}
+        self._image_cache: tuple[object, RegisterImage] | None = None
+        self._hr_cache: tuple[object, tuple[int, ...]] | None = None
+        self._servers: list = []
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._thread: threading.Thread | None = None
+        self._stopped: asyncio.Event | None = None
+        self.tcp_address: tuple[str, int] | None = None
+
+    # -- datastore -----------------------------------------------------------
+
+    def _device(self) -> SimDevice:
+        zero_bits = [False] * 16
+        return SimDevice(
+            id=0,  # pymodbus falls back to device 0 for every unit id; RTU filtering is ours
+            simdata=(
+                [SimData(address=0, values=zero_bits, datatype=DataType.BITS)],   # coils: unreachable
+                [SimData(address=0, values=zero_bits, datatype=DataType.BITS)],
+                [SimData(address=0, values=list(self.codec.encode_thresholds(self.thresholds.current())),
+                         datatype=DataType.REGISTERS)],
+                [SimData(address=0, values=[0] * INPUT_REGISTER_COUNT, datatype=DataType.REGISTERS)],
+            ),
+            action=self._action,
+        )
+
+    def image(self) -> RegisterImage:
+        """The register image of the latest snapshot (encoded once per snapshot)."""
+        snap = self.live.latest()
+        cached = self._image_cache
+        if cached is None or cached[0] is not snap:
+            cached = (snap, self.codec.encode_snapshot(snap))
+            self._image_cache = cached
+        return cached[1]
+
+    def _holding_image(self) -> tuple[int, ...]:
+        th = self.thresholds.current()
+        cached = self._hr_cache
+        if cached is None or cached[0] is not th:
+            cached = (th, self.codec.encode_thresholds(th))
+            self._hr_cache = cached
+        return cached[1]
+
+    async def _action(self, function_code: int, start_address: int, address: int, count: int,
+                      registers: list[int], set_values) -> ExcCodes | None:
+        # Runs on the loop, just before pymodbus slices ``registers`` for the
+        # response; nothing awaits in between, so the slice is one snapshot.
+        if function_code == 4:
+            registers[:INPUT_REGISTER_COUNT] = self.image().input_registers
+        elif function_code == 2:
+            bits = self.image().discrete_inputs
+            registers[0] = sum(1 << i for i, b in enumerate(bits) if b)
+        elif function_code == 3:
+            registers[:HOLDING_REGISTER_COUNT] = self._holding_image()
+        elif function_code in WRITE_FUNCTIONS:
+            if not self.config.allow_writes:
+                return ExcCodes.ILLEGAL_FUNCTION
+            current = self._holding_image()
+            registers[:HOLDING_REGISTER_COUNT] = current
+            try:
+                changes = self.codec.decode_holding_write(address, list(set_values), current)
+            except MisalignedAccess as exc:
+                log.info("modbus write refused: %s", exc)
+                return ExcCodes.ILLEGAL_ADDRESS
+            try:
+                self.thresholds.update(changes)
+            except ThresholdError as exc:
+                log.info("modbus write refused: %s", exc)
+                return ExcCodes.ILLEGAL_VALUE
+            except OSError as exc:
+                log.error("modbus write not persisted: %s", exc)
+                return ExcCodes.DEVICE_FAILURE
+            self.stats.threshold_writes += 1
+            log.info("thresholds changed over modbus: %s", changes)
+        return None
+
+    def client_allowed(self, host: str | None) -> bool:
+        if not self._networks:
+            return True
+        try:
+            ip = ipaddress.ip_address(host or "")
+        except ValueError:
+            return False
+        if ip.version == 6 and ip.ipv4_mapped is not None:
+            ip = ip.ipv4_mapped
+        return any(ip in net for net in self._networks)
+
+    # -- lifecycle -----------------------------------------------------------
+
+    async def start_async(self) -> None:
+        """Start listening on the running loop; raises :class:`ModbusError` if a port cannot be opened."""
+        if self._servers:
+            raise ModbusError("modbus export already started")
+        self._loop = asyncio.get_running_loop()
+        try:
+            if self.config.tcp.enabled:
+                tcp = _TcpServer(self, (self.config.tcp.bind, self.config.tcp.port))
+                self._servers.append(tcp)
+                try:
+                    await tcp.serve_forever(background=True)
+                except RuntimeError as exc:
+                    raise ModbusError(f"modbus tcp: cannot listen on {self.config.tcp.bind}:"
+                                      f"{self.config.tcp.port} ({exc})") from None
+                sock = tcp.transport.sockets[0].getsockname()
+                self.tcp_address = (sock[0], sock[1])
+            if self.config.rtu.enabled:
+                rtu = _RtuServer(self)
+                self._servers.append(rtu)
+                try:
+                    await rtu.serve_forever(background=True)
+                except RuntimeError as exc:
+                    raise ModbusError(f"modbus rtu: cannot open {self.config.rtu.port} ({exc})") from None
+        except BaseException:
+            await self.stop_async()
+            raise
+        log.info("modbus export started: tcp=%s rtu=%s", self.tcp_address,
+                 self.config.rtu.port if self.config.rtu.enabled else None)
+
+    async def stop_async(self) -> None:
+        servers, self._servers = self._servers, []
+        for s in servers:
+            await s.shutdown()
+
+    async def serve_forever(self) -> None:
+        """Start, run until cancelled, stop: for ``asyncio.create_task`` in the appliance."""
+        await self.start_async()
+        try:
+            await asyncio.Event().wait()
+        finally:
+            await self.stop_async()
+
+    def start(self, timeout_s: float = 10.0) -> None:
+        """Run the server on its own thread and event loop; returns once it listens."""
+        if self._thread is not None:
+            raise ModbusError("modbus export already started")
+        ready = threading.Event()
+        failure: list[BaseException] = []
+
+        def run() -> None:
+            loop = asyncio.new_event_loop()
+            asyncio.set_event_loop(loop)
+            self._stopped = asyncio.Event()
+
+            async def main() -> None:
+                try:
+                    await self.start_async()
+                except BaseException as exc:  # handed to the starting thread
+                    failure.append(exc)
+                    return
+                finally:
+                    ready.set()
+                await self._stopped.wait()
+                await self.stop_async()
+
+            try:
+                loop.run_until_complete(main())
+            finally:
+                loop.close()
+
+        self._thread = threading.Thread(target=run, name="modbus-export", daemon=True)
+        self._thread.start()
+        if not ready.wait(timeout_s):
+            raise ModbusError(f"modbus export did not start within {timeout_s} s")
+        if failure:
+            self._thread.join(timeout_s)
+            self._thread = None
+            raise failure[0]
+
+    def stop(self, timeout_s: float = 10.0) -> None:
+        """Stop the thread started by :meth:`start`; idempotent."""
+        thread, self._thread = self._thread, None
+        if thread is None:
+            return
+        if self._loop is not None and self._stopped is not None and not self._loop.is_closed():
+            self._loop.call_soon_threadsafe(self._stopped.set)
+        thread.join(timeout_s)
+        if thread.is_alive():
+            raise ModbusError(f"modbus export did not stop within {timeout_s} s")
+
+    def __enter__(self) -> "ModbusExport":
+        self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+class _TcpServer(ModbusTcpServer):
+    def __init__(self, export: ModbusExport, address: tuple[str, int]) -> None:
+        super().__init__(export._device(), address=address)
+        self.export = export
+        self.decoder = export._decoder
+
+    def callback_new_connection(self):
+        return _Handler(self, self.export, serial=False)
+
+
+class _RtuServer(ModbusSerialServer):
+    def __init__(self, export: ModbusExport) -> None:
+        c = export.config.rtu
+        super().__init__(export._device(), framer=FramerType.RTU, port=c.port, baudrate=c.baudrate,
+                         parity=c.parity, stopbits=c.stopbits, bytesize=c.bytesize)
+        self.export = export
+        self.decoder = export._decoder
+
+    def callback_new_connection(self):
+        return _Handler(self, self.export, serial=True)
+
+
+class _Handler(ServerRequestHandler):
+    """One connection (TCP) or the serial line (RTU), with the checks described in the module docstring."""
+
+    def __init__(self, owner, export: ModbusExport, serial: bool) -> None:
+        super().__init__(owner, owner.trace_packet, owner.trace_pdu, owner.trace_connect)
+        self.export = export
+        self.serial = serial
+
+    def connection_made(self, transport) -> None:
+        if not self.serial:
+            peer = transport.get_extra_info("peername")
+            host = peer[0] if peer else None
+            if not self.export.client_allowed(host):
+                self.export.stats.rejected_connections += 1
+                log.warning("modbus: connection from %s refused (not in allowed_clients)", host)
+                if self.listener is not None:
+                    self.listener.active_connections.pop(self.unique_id, None)
+                transport.abort()
+                return
+        super().connection_made(transport)
+
+    def _exception(self, pdu: bytes, code: int, unit: int, tid: int = 0) -> None:
+        self.export.stats.exceptions[int(code)] += 1
+        body = bytes(((pdu[0] if pdu else 0) | 0x80, int(code)))
+        if self.serial:
+            self.send(_rtu_encode(unit, body))
+        else:
+            self.send(struct.pack(">HHHB", tid, 0, len(body) + 1, unit) + body)
+
+    def callback_data(self, data: bytes, addr: tuple | None = None) -> int:
+        if self.serial:
+            return self._rtu_data(data, addr)
+        return self._tcp_data(data, addr)
+
+    def _tcp_data(self, data: bytes, addr) -> int:
+        if len(data) < 7:
+            return 0  # MBAP header incomplete: wait for more
+        tid, pid, length, unit = struct.unpack(">HHHB", data[:7])
+        if pid != 0 or not 2 <= length <= 254:
+            self.export.stats.dropped_frames += 1
+            log.warning("modbus tcp: impossible MBAP header %s, closing the connection", data[:7].hex())
+            if self.transport:
+                self.transport.abort()
+            return len(data)
+        end = 6 + length
+        if len(data) < end:
+            return 0
+        pdu = data[7:end]
+        self.export.stats.requests += 1
+        code = check_request_pdu(pdu, writes_enabled=self.export.config.allow_writes)
+        if code is not None:
+            self._exception(pdu, code, unit, tid)
+            return end
+        return super().callback_data(data, addr)
+
+    def _rtu_data(self, data: bytes, addr) -> int:
+        unit_id = self.export.config.rtu.unit_id
+        frame = rtu_request_frame(data)
+        if frame is None:
+            # An unknown function has no known length; a burst that is one
+            # CRC-valid frame is still recognisable and gets exception 01.
+            if len(data) >= 4 and FramerRTU.check_CRC(data[:-2], int.from_bytes(data[-2:], "big")) \
+                    and data[1] not in READ_FUNCTIONS + WRITE_FUNCTIONS and not data[1] & 0x80:
+                if data[0] == unit_id:
+                    self.export.stats.requests += 1
+                    self._exception(data[1:-2], ExcCodes.ILLEGAL_FUNCTION, unit_id)
+                else:
+                    self.export.stats.other_unit_frames += 1
+                return len(data)
+            return super().callback_data(data, addr)
+        size, unit, pdu = frame
+        if unit != unit_id:
+            self.export.stats.other_unit_frames += 1
+            return size  # another device's frame (or a broadcast): stay silent
+        self.export.stats.requests += 1
+        code = check_request_pdu(pdu, writes_enabled=self.export.config.allow_writes)
+        if code is not None:
+            self._exception(pdu, code, unit)
+            return size
+        return super().callback_data(data, addr)
+
+    async def handle_request(self):
+        pdu = self.last_pdu
+        if pdu is None:
+            return
+        if self.serial and pdu.dev_id != self.export.config.rtu.unit_id:
+            self.export.stats.other_unit_frames += 1
+            return
+        await super().handle_request()
+
+    def server_send(self, pdu, addr):
+        if isinstance(pdu, ExceptionResponse):
+            self.export.stats.exceptions[int(pdu.exception_code)] += 1
+        super().server_send(pdu, addr)
