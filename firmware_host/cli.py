@@ -16,6 +16,8 @@ from .errors import USER_ERRORS
 # Subcommand modules, in the order ``midspan --help`` lists them.
 COMMAND_MODULES = [
     "cmd_fuse",
+    "cmd_modbus_map",
+    "cmd_modbus_serve",
 ]
 
 

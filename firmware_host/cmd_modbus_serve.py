@@ -1,0 +1,117 @@
+"""``midspan modbus-serve``: the Modbus export fed by a synthetic snapshot source.
+
+For trying a SCADA integration (or mbpoll) without sensors, and for the
+tests and the load benchmark. The source is a deck vibrating at a known
+mode frequency on top of a slow drift; alarms are evaluated on it exactly
+as the appliance does.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import threading
+import time
+
+from drivers.types import FixType
+
+from .alarms import AlarmEvaluator
+from .live_state import LiveSnapshot, LiveState, PpsState, WindowStats
+from .modbus_server import ModbusExport
+
+# GPS time = Unix time - (1980-01-06 - 1970-01-01) + leap seconds (18 since 2017).
+_GPS_MINUS_UNIX_NS = (18 - 315_964_800) * 1_000_000_000
+
+
+class SyntheticSource:
+    """Deterministic snapshots: dynamic deflection ``amp_m*sin(2 pi f t)``, slow long-period drift.
+
+    ``snapshot(k)`` is the k-th epoch at ``rate_hz`` after ``t0_gps_ns``; the
+    stream statistics and alarms advance with each call, so call it with
+    increasing ``k``. Not thread-safe (one producer).
+    """
+
+    def __init__(self, rate_hz: float = 100.0, mode_freq_hz: float = 2.1, amp_m: float = 0.012,
+                 window_s: float = 10.0, t0_gps_ns: int | None = None,
+                 evaluator: AlarmEvaluator | None = None) -> None:
+        self.rate_hz = rate_hz
+        self.mode_freq_hz = mode_freq_hz
+        self.amp_m = amp_m
+        self.t0_gps_ns = time.time_ns() + _GPS_MINUS_UNIX_NS if t0_gps_ns is None else t0_gps_ns
+        self.window = WindowStats(window_s, rate_hz)
+        self.evaluator = evaluator or AlarmEvaluator()
+        self.start_mono = time.monotonic()
+
+    def snapshot(self, k: int) -> LiveSnapshot:
+        t_s = k / self.rate_hz
+        dyn = self.amp_m * math.sin(2 * math.pi * self.mode_freq_hz * t_s)
+        vel = self.amp_m * 2 * math.pi * self.mode_freq_hz * math.cos(2 * math.pi * self.mode_freq_hz * t_s)
+        lp = 0.004 * math.sin(2 * math.pi * t_s / 600.0)
+        self.window.push((dyn,))
+        rms, p2p, peak = self.window.stats()
+        snap = LiveSnapshot(
+            t_gps_ns=self.t0_gps_ns + round(k * 1e9 / self.rate_hz),
+            height_m=48.312 + lp + dyn, dynamic_m=dyn, long_period_m=lp, vel_mps=vel,
+            rms_m=rms, p2p_m=p2p, peak_m=peak, window_s=self.window.window_s,
+            mode_freqs_hz=(self.mode_freq_hz, 2.9 * self.mode_freq_hz),
+            mode_amps_m=(self.amp_m, self.amp_m / 8),
+            bias_mps2=0.0021, scale=1.0003, sigma_m=0.004,
+            fix_type=FixType.RTK_FIXED, num_sats=17, pps_state=PpsState.LOCKED,
+            timesync_uncertainty_ns=850, sample_count=k * 10, gap_count=0, gnss_age_ms=40,
+            uptime_s=int(time.monotonic() - self.start_mono), heartbeat=k & 0xFFFF,
+        )
+        return self.evaluator.apply(snap)
+
+
+def run(args: argparse.Namespace) -> int:
+    config = {
+        "tcp": {"enabled": not args.no_tcp, "bind": args.bind, "port": args.port},
+        "rtu": {"enabled": args.rtu_port is not None, "port": args.rtu_port or "",
+                "baudrate": args.baudrate, "parity": args.parity, "unit_id": args.unit_id},
+        "word_order": args.word_order, "allow_writes": args.allow_writes,
+        "allowed_clients": args.allow_client or [], "thresholds_file": args.thresholds_file,
+    }
+    live = LiveState()
+    export = ModbusExport(config, live)
+    source = SyntheticSource(rate_hz=args.rate_hz, evaluator=AlarmEvaluator(export.thresholds))
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    export.start()
+    where = [f"tcp {export.tcp_address[0]}:{export.tcp_address[1]}"] if export.tcp_address else []
+    if args.rtu_port:
+        where.append(f"rtu {args.rtu_port} unit {args.unit_id}")
+    print(f"midspan modbus-serve: serving {', '.join(where)} (word order {args.word_order})", flush=True)
+    deadline = None if args.duration_s is None else time.monotonic() + args.duration_s
+    period = 1.0 / args.rate_hz
+    k, t_next = 0, time.monotonic()
+    try:
+        while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
+            live.publish(source.snapshot(k))
+            k += 1
+            t_next += period
+            stop.wait(max(0.0, t_next - time.monotonic()))
+    except KeyboardInterrupt:
+        pass
+    finally:
+        export.stop()
+    return 0
+
+
+def add_parser(subparsers) -> None:
+    p = subparsers.add_parser(
+        "modbus-serve", help="serve the Modbus map from a synthetic source (demo, tests)",
+        description="Run the Modbus export fed by a synthetic vibrating deck, for SCADA integration tests.")
+    p.add_argument("--bind", default="127.0.0.1", help="TCP bind address (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=5020, help="TCP port (default 5020; 0 picks a free one)")
+    p.add_argument("--no-tcp", action="store_true", help="serve RTU only")
+    p.add_argument("--rtu-port", help="serial device for Modbus RTU (e.g. /dev/ttyUSB0)")
+    p.add_argument("--baudrate", type=int, default=19200)
+    p.add_argument("--parity", choices=("N", "E", "O"), default="E")
+    p.add_argument("--unit-id", type=int, default=1, help="RTU unit id (default 1)")
+    p.add_argument("--word-order", choices=("ABCD", "CDAB"), default="ABCD")
+    p.add_argument("--allow-writes", action="store_true", help="allow SCADA to write alarm thresholds")
+    p.add_argument("--allow-client", action="append", metavar="IP", help="accept TCP clients only from these (repeatable)")
+    p.add_argument("--thresholds-file", help="JSON file where written thresholds persist")
+    p.add_argument("--rate-hz", type=float, default=10.0, help="snapshot rate (default 10)")
+    p.add_argument("--duration-s", type=float, help="stop after this many seconds")
+    p.set_defaults(func=run)
