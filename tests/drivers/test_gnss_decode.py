@@ -194,7 +194,7 @@ def _pvt(itow_ms: int, carr: int = 2, height_mm: int = 10_000, **kw) -> bytes:
 
 def _hp(itow_ms: int) -> bytes:
     return UBXMessage("NAV", "NAV-HPPOSLLH", 0, iTOW=itow_ms, height=10_001, _HPheight=0.35,
-                      hMSL=-29_999, _HPhMSL=0.35, vAcc=14.25, hAcc=10.15).serialize()  # pyubx2 truncates value/scale.serialize()
+                      hMSL=-29_999, _HPhMSL=0.35, vAcc=14.25, hAcc=10.15).serialize()  # pyubx2 truncates value/scale
 
 
 def test_rtk_fixed_and_hppos_epoch_assembly():
