@@ -1,0 +1,251 @@
+"""Reading recordings back: messages of one or several MCAP files in log-time
+order, decoded to dicts, tolerating a file cut off mid-write.
+
+A recording cut by a power cut or ``kill -9`` has no summary or footer, and
+may end inside a record. The ``mcap`` library's seeking reader needs the
+summary, so this reads every file linearly with its ``StreamReader`` (the
+non-seeking path) and stops at the cut: every chunk that reached the disk
+whole is returned, the partial one is reported, not raised.
+
+Messages inside a chunk are in write order, and stages publish slightly out
+of time order (fusion lags the accelerometer), so each file goes through a
+reorder buffer of ``window_s`` of log time; files are then merged.
+"""
+from __future__ import annotations
+
+import heapq
+import itertools
+import json
+import os
+import struct
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable, Iterator
+
+from mcap.exceptions import McapError
+from mcap.records import Channel, DataEnd, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+
+try:  # zstandard raises its own error on a damaged frame
+    from zstandard import ZstdError as _ZstdError
+except ImportError:  # pragma: no cover
+    class _ZstdError(Exception):
+        pass
+
+NS = 1_000_000_000
+# What a cut or damaged file can raise from the stream reader.
+_CUT_ERRORS = (McapError, EOFError, struct.error, ValueError, _ZstdError, KeyError, IndexError)
+
+
+@dataclass(frozen=True)
+class RecordedMessage:
+    topic: str
+    log_time_ns: int  # UTC Unix ns (the MCAP log_time)
+    data: dict  # the decoded JSON payload (for non-JSON channels: {"raw": bytes})
+    path: str  # the file it came from
+    publish_time_ns: int = 0
+    sequence: int = 0
+
+
+@dataclass
+class FileReport:
+    """What reading one file found."""
+
+    path: str
+    complete: bool = False  # the footer was read: the file was closed properly
+    error: str = ""  # why reading stopped early ("" when complete)
+    messages: int = 0
+    bytes: int = 0
+
+
+@dataclass
+class TopicSummary:
+    count: int = 0
+    first_log_ns: int | None = None
+    last_log_ns: int | None = None
+    payload_bytes: int = 0
+
+    @property
+    def duration_s(self) -> float:
+        if self.first_log_ns is None or self.last_log_ns is None:
+            return 0.0
+        return (self.last_log_ns - self.first_log_ns) / NS
+
+    @property
+    def rate_hz(self) -> float:
+        """Mean message rate; 0 with fewer than two messages."""
+        d = self.duration_s
+        return (self.count - 1) / d if self.count > 1 and d > 0 else 0.0
+
+
+@dataclass
+class RecordingSummary:
+    topics: dict[str, TopicSummary] = field(default_factory=dict)
+    files: list[FileReport] = field(default_factory=list)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+
+    @property
+    def first_log_ns(self) -> int | None:
+        v = [t.first_log_ns for t in self.topics.values() if t.first_log_ns is not None]
+        return min(v) if v else None
+
+    @property
+    def last_log_ns(self) -> int | None:
+        v = [t.last_log_ns for t in self.topics.values() if t.last_log_ns is not None]
+        return max(v) if v else None
+
+    @property
+    def duration_s(self) -> float:
+        a, b = self.first_log_ns, self.last_log_ns
+        return 0.0 if a is None or b is None else (b - a) / NS
+
+    def as_dict(self) -> dict:
+        return {
+            "duration_s": self.duration_s,
+            "first_log_ns": self.first_log_ns, "last_log_ns": self.last_log_ns,
+            "topics": {t: {"count": s.count, "rate_hz": s.rate_hz, "first_log_ns": s.first_log_ns,
+                           "last_log_ns": s.last_log_ns, "payload_bytes": s.payload_bytes}
+                       for t, s in sorted(self.topics.items())},
+            "files": [{"path": f.path, "complete": f.complete, "error": f.error,
+                       "messages": f.messages, "bytes": f.bytes} for f in self.files],
+        }
+
+
+def _records(path: str, report: FileReport, metadata: dict | None) -> Iterator[tuple[str, Message, Channel, Schema | None]]:
+    """Messages of one file in file order; stops quietly at a cut."""
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    try:
+        report.bytes = os.path.getsize(path)
+        with open(path, "rb") as fh:
+            reader = StreamReader(fh, record_size_limit=1 << 30)
+            for rec in reader.records:
+                if isinstance(rec, Message):
+                    ch = channels.get(rec.channel_id)
+                    if ch is None:
+                        continue  # a message before its channel: not ours to guess
+                    report.messages += 1
+                    yield ch.topic, rec, ch, schemas.get(ch.schema_id)
+                elif isinstance(rec, Channel):
+                    channels[rec.id] = rec
+                elif isinstance(rec, Schema):
+                    schemas[rec.id] = rec
+                elif isinstance(rec, Metadata):
+                    if metadata is not None:
+                        metadata[rec.name] = dict(rec.metadata)
+                elif isinstance(rec, DataEnd):
+                    pass
+                elif isinstance(rec, Footer):
+                    report.complete = True
+    except _CUT_ERRORS as exc:
+        report.error = (f"{path}: file ends inside a record after {report.messages} messages "
+                        f"(cut off mid-write?): {type(exc).__name__} {exc}").rstrip()
+    except OSError as exc:
+        report.error = f"{path}: {exc.strerror or exc}"
+    if not report.complete and not report.error:
+        report.error = f"{path}: no footer (file still being written or cut off)"
+
+
+def _decode(data: bytes, ch: Channel) -> dict:
+    if ch.message_encoding == "json":
+        try:
+            return json.loads(data)
+        except ValueError:
+            return {"raw": data, "decode_error": "invalid JSON"}
+    return {"raw": data}
+
+
+def _file_messages(path: str, topics: frozenset[str] | None, window_ns: int,
+                   report: FileReport, metadata: dict | None) -> Iterator[RecordedMessage]:
+    heap: list = []
+    newest = None
+    counter = itertools.count()
+    for topic, rec, ch, _sch in _records(path, report, metadata):
+        if topics is not None and topic not in topics:
+            continue
+        msg = RecordedMessage(topic, rec.log_time, _decode(rec.data, ch), path,
+                              rec.publish_time, rec.sequence)
+        heapq.heappush(heap, (rec.log_time, next(counter), msg))
+        if newest is None or rec.log_time > newest:
+            newest = rec.log_time
+        while heap and heap[0][0] < newest - window_ns:
+            yield heapq.heappop(heap)[2]
+    while heap:
+        yield heapq.heappop(heap)[2]
+
+
+def iter_messages(paths: str | os.PathLike | Iterable[str | os.PathLike], *,
+                  topics: Iterable[str] | None = None, window_s: float = 60.0,
+                  reports: list[FileReport] | None = None,
+                  metadata: dict | None = None) -> Iterator[RecordedMessage]:
+    """Messages of the given files (or folders of ``*.mcap``) in log-time order.
+
+    ``topics`` restricts to those topics. A file cut off mid-write is read up
+    to the cut; pass a list as ``reports`` to learn, per file, whether it was
+    complete and where reading stopped. Messages more than ``window_s`` out
+    of order within a file come out late, not lost.
+    """
+    files = expand_paths(paths)
+    tset = frozenset(topics) if topics is not None else None
+    iters = []
+    for p in files:
+        rep = FileReport(path=p)
+        if reports is not None:
+            reports.append(rep)
+        iters.append(_file_messages(p, tset, int(window_s * NS), rep, metadata))
+    counter = itertools.count()
+    keyed = [((m.log_time_ns, i, next(counter), m) for m in it) for i, it in enumerate(iters)]
+    for item in heapq.merge(*keyed):
+        yield item[3]
+
+
+def expand_paths(paths: str | os.PathLike | Iterable[str | os.PathLike]) -> list[str]:
+    """Files as given; a folder stands for its ``*.mcap`` files in name order."""
+    if isinstance(paths, (str, os.PathLike)):
+        paths = [paths]
+    out: list[str] = []
+    for p in paths:
+        p = Path(p)
+        if p.is_dir():
+            out.extend(str(f) for f in sorted(p.glob("*.mcap")))
+        else:
+            out.append(str(p))
+    return out
+
+
+def read_metadata(path: str | os.PathLike) -> dict[str, dict[str, str]]:
+    """The metadata records of one file (name -> key/value), read up to any cut."""
+    meta: dict[str, dict[str, str]] = {}
+    for _ in _records(str(path), FileReport(str(path)), meta):
+        pass
+    return meta
+
+
+def summarize(paths: str | os.PathLike | Iterable[str | os.PathLike], *,
+              topics: Iterable[str] | None = None) -> RecordingSummary:
+    """Per-topic count, rate and first/last log time, per-file completeness, metadata.
+
+    Reads linearly without decoding payloads (cheap enough for a day of data).
+    """
+    out = RecordingSummary()
+    tset = frozenset(topics) if topics is not None else None
+    for p in expand_paths(paths):
+        rep = FileReport(path=p)
+        out.files.append(rep)
+        meta: dict = {}
+        for topic, rec, _ch, _sch in _records(p, rep, meta):
+            if tset is not None and topic not in tset:
+                continue
+            s = out.topics.get(topic)
+            if s is None:
+                s = out.topics[topic] = TopicSummary()
+            s.count += 1
+            s.payload_bytes += len(rec.data)
+            t = rec.log_time
+            if s.first_log_ns is None or t < s.first_log_ns:
+                s.first_log_ns = t
+            if s.last_log_ns is None or t > s.last_log_ns:
+                s.last_log_ns = t
+        for name, rec in meta.items():
+            out.metadata.setdefault(name, rec)
+    return out

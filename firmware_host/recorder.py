@@ -1,0 +1,486 @@
+"""The MCAP recorder: self-describing JSON messages in zstd chunks, rotated by
+size and by time, with a free-disk floor and a bounded loss on power cut.
+
+What is guaranteed, and why it is built this way:
+
+* **Bounded loss.** The ``mcap`` writer keeps the open chunk in memory. The
+  recorder closes the chunk and hands it to the kernel at least every
+  ``flush_s`` (default 1 s) of data *and* of host monotonic time, and
+  ``fsync``s it, so ``kill -9`` or a power cut loses at most the open
+  chunk (~1 s, never more than ~2 s). A file cut off this way has no
+  summary section; ``firmware_host.mcap_read`` reads it up to the cut.
+* **Never fills the disk.** After every flush and before every new file it
+  checks free space (``shutil.disk_usage``, injectable) against
+  ``min_free_bytes`` and deletes the oldest finished recordings of this
+  recorder (files named ``<prefix>-*.mcap`` in ``out_dir``) until the
+  floor holds. If nothing is left to delete it closes the file and stops
+  writing, counting drops, until space comes back.
+* **Errors do not kill it.** A write that fails (disk full, read-only
+  remount, removed card) closes the broken file (what was flushed stays
+  readable), reports the error through ``health()`` / ``on_error`` and the
+  return value of ``write``, counts the dropped messages per topic, and
+  retries a new file every ``retry_s``.
+* **Time.** ``log_time`` is UTC Unix ns from GPS time and the leap-second
+  count (GPS epoch 1980-01-06 = Unix 315964800 s; utc = gps - leap); each
+  message also carries ``t_gps_ns`` in its payload.
+
+Not thread-safe: one thread (the daemon's recording loop) calls it.
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+from mcap.writer import CompressionType, IndexType, Writer
+
+from . import __version__
+from . import schemas
+from .errors import MidspanError
+
+GPS_EPOCH_UNIX_S = 315_964_800  # 1980-01-06T00:00:00Z as Unix seconds
+NS = 1_000_000_000
+
+
+class RecorderError(MidspanError):
+    """The recorder cannot write, or was called wrongly; the message says which file and why."""
+
+
+def gps_to_unix_ns(t_gps_ns: int, leap_s: int) -> int:
+    """GPS time (ns since 1980-01-06, no leap seconds) to UTC Unix ns."""
+    return int(t_gps_ns) + (GPS_EPOCH_UNIX_S - int(leap_s)) * NS
+
+
+def unix_to_gps_ns(t_unix_ns: int, leap_s: int) -> int:
+    """Inverse of ``gps_to_unix_ns``."""
+    return int(t_unix_ns) - (GPS_EPOCH_UNIX_S - int(leap_s)) * NS
+
+
+@dataclass
+class RecorderStats:
+    """Counters of one ``Recorder`` since it was made.
+
+    ``messages``/``payload_bytes`` count what reached the disk (flushed);
+    ``dropped`` counts what was refused or lost in a failed chunk.
+    ``file_bytes`` is the size on disk of all files written (compressed).
+    """
+
+    messages: dict[str, int] = field(default_factory=dict)
+    payload_bytes: dict[str, int] = field(default_factory=dict)
+    dropped: dict[str, int] = field(default_factory=dict)
+    file_bytes: int = 0
+    files_opened: int = 0
+    files_deleted: int = 0
+    deleted_bytes: int = 0
+    errors: int = 0
+    flushes: int = 0
+
+    @property
+    def dropped_total(self) -> int:
+        return sum(self.dropped.values())
+
+
+@dataclass(frozen=True)
+class RecorderHealth:
+    state: str  # "ok" (writing) or "failed" (not writing; see reason)
+    reason: str  # "" when ok
+    dropped: int  # messages dropped since start
+    current_file: str | None
+
+
+class Recorder:
+    """Writes the appliance's topics to rotating MCAP files in ``out_dir``.
+
+    ``metadata`` maps a record name to a flat ``{key: value}`` dict (values
+    that are not strings are stored as JSON), written at the start of every
+    file: typically ``{"config": ..., "devices": ...}``; the recorder adds a
+    ``midspan`` record with the software version, leap seconds and its own
+    settings. ``clock`` is the host monotonic clock (ns) that paces flushes
+    and retries; ``utc_clock`` gives the log time of a message written with
+    ``t_gps_ns=None`` (before GPS time is known) and names such files.
+    """
+
+    def __init__(self, out_dir: str | os.PathLike, *,
+                 max_file_bytes: int = 256 * 2**20,
+                 max_file_s: float = 3600.0,
+                 min_free_bytes: int = 512 * 2**20,
+                 metadata: Mapping[str, Mapping[str, Any]] | None = None,
+                 leap_s: int = 18,
+                 clock: Callable[[], int] = time.monotonic_ns,
+                 utc_clock: Callable[[], int] = time.time_ns,
+                 flush_s: float = 1.0,
+                 chunk_size: int = 512 * 1024,
+                 fsync: bool = True,
+                 retry_s: float = 5.0,
+                 disk_usage: Callable[[str], Any] = shutil.disk_usage,
+                 prefix: str = "midspan",
+                 on_error: Callable[[RecorderError], None] | None = None,
+                 extra_topics: Mapping[str, Mapping] | None = None) -> None:
+        if max_file_bytes <= 0 or max_file_s <= 0 or flush_s <= 0 or min_free_bytes < 0:
+            raise RecorderError(
+                f"recorder: max_file_bytes, max_file_s and flush_s must be > 0 and "
+                f"min_free_bytes >= 0 (got {max_file_bytes}, {max_file_s}, {flush_s}, {min_free_bytes})")
+        self.out_dir = Path(out_dir)
+        self.max_file_bytes = int(max_file_bytes)
+        self.max_file_ns = int(max_file_s * NS)
+        self.min_free_bytes = int(min_free_bytes)
+        self.leap_s = int(leap_s)
+        self.flush_ns = int(flush_s * NS)
+        self.chunk_size = int(chunk_size)
+        self.fsync = fsync
+        self.retry_ns = int(retry_s * NS)
+        self.prefix = prefix
+        self._clock = clock
+        self._utc_clock = utc_clock
+        self._disk_usage = disk_usage
+        self._on_error = on_error
+        self._metadata: dict[str, dict[str, str]] = {}
+        for name, rec in (metadata or {}).items():
+            self._metadata[name] = _flat_strings(rec)
+        self._schemas: dict[str, tuple[str, dict, frozenset[str]]] = {
+            t: (schemas.schema_name(t), schemas.json_schema(t), schemas.required_fields(t))
+            for t in schemas.TOPICS}
+        for topic, sch in (extra_topics or {}).items():
+            self._schemas[topic] = (str(sch.get("title", topic)), dict(sch),
+                                    frozenset(sch.get("required", ())))
+        self.stats = RecorderStats()
+        self._writer: Writer | None = None
+        self._fh: Any = None
+        self._path: Path | None = None
+        self._channels: dict[str, int] = {}
+        self._file_first_log_ns = 0
+        self._file_max_log_ns = 0
+        self._last_flush_log_ns = 0
+        self._last_flush_mono = clock()
+        self._sequence: dict[str, int] = {}
+        self._pending: dict[str, list[int]] = {}  # topic -> [count, bytes] not yet flushed
+        self._retry_at = 0
+        self._reason = ""
+        self._seq = 0
+        self._closed = False
+        self._finished: list[Path] = []
+        try:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            self._fail(exc, f"cannot create recording folder {self.out_dir}")
+
+    # ------------------------------------------------------------ public
+    def write(self, topic: str, t_gps_ns: int | None, payload: Mapping[str, Any]) -> bool:
+        """Record one message; ``t_gps_ns`` gives its log time (None: ``utc_clock``).
+
+        Returns True if accepted, False if dropped (see ``health()``). A topic
+        without a schema or a payload without the schema's required fields
+        is a programming error and raises ``RecorderError``.
+        """
+        if self._closed:
+            raise RecorderError("recorder: write after close()")
+        sch = self._schemas.get(topic)
+        if sch is None:
+            raise RecorderError(f"recorder: no schema for topic {topic!r} "
+                                f"(known: {', '.join(sorted(self._schemas))})")
+        missing = sch[2].difference(payload)
+        if missing:
+            raise RecorderError(f"recorder: {topic} payload lacks required field(s) "
+                                f"{', '.join(sorted(missing))}")
+        log_ns = (self._utc_clock() if t_gps_ns is None
+                  else gps_to_unix_ns(t_gps_ns, self.leap_s))
+        return self._add(topic, log_ns, schemas.encode(payload))
+
+    def write_raw_bytes(self, topic: str, t_gps_ns: int | None, data: bytes, *,
+                        t_mono_ns: int, source: str = "gnss") -> bool:
+        """Record bytes as read from a port (``/gnss/raw``), base64, lossless."""
+        return self.write(topic, t_gps_ns, schemas.gnss_raw(t_mono_ns, data, source))
+
+    def set_leap_s(self, leap_s: int) -> None:
+        """The receiver announced a (new) GPS-UTC offset; applies to later messages."""
+        self.leap_s = int(leap_s)
+
+    def set_metadata(self, name: str, record: Mapping[str, Any]) -> None:
+        """Add or replace a metadata record: written now and into every later file."""
+        self._metadata[name] = _flat_strings(record)
+        if self._writer is not None:
+            try:
+                self._writer.add_metadata(name, self._metadata[name])
+            except OSError as exc:
+                self._fail(exc, f"cannot write {self._path}")
+
+    def tick(self) -> None:
+        """Call when idle (e.g. once a second): flushes a chunk older than ``flush_s``."""
+        if self._writer is not None and self._pending and \
+                self._clock() - self._last_flush_mono >= self.flush_ns:
+            self._flush()
+
+    def flush(self) -> None:
+        """Close the open chunk, hand it to the kernel and fsync now."""
+        if self._writer is not None:
+            self._flush()
+
+    def rotate(self) -> None:
+        """Finish the current file now; the next message opens a new one."""
+        self._finish_file()
+
+    def health(self) -> RecorderHealth:
+        return RecorderHealth("failed" if self._reason else "ok", self._reason,
+                              self.stats.dropped_total,
+                              str(self._path) if self._path else None)
+
+    @property
+    def current_file(self) -> Path | None:
+        return self._path
+
+    @property
+    def files(self) -> list[Path]:
+        """Files this recorder finished, oldest first (some may be deleted by retention)."""
+        return list(self._finished)
+
+    def close(self) -> None:
+        """Flush and finish the current file (summary, footer). Idempotent."""
+        if self._closed:
+            return
+        self._finish_file()
+        self._closed = True
+
+    def __enter__(self) -> "Recorder":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    # ------------------------------------------------------------ internals
+    def _add(self, topic: str, log_ns: int, data: bytes) -> bool:
+        now = self._clock()
+        if self._writer is None:
+            if now < self._retry_at or not self._open(log_ns, now):
+                self._drop(topic)
+                return False
+        assert self._writer is not None
+        try:
+            # The per-topic sequence lets a reader see lost messages.
+            seq = self._sequence[topic] = self._sequence.get(topic, 0) + 1
+            self._writer.add_message(self._channels[topic], log_ns, data, log_ns, seq)
+        except OSError as exc:  # a full chunk was being written out
+            self._drop(topic)
+            self._fail(exc, f"cannot write {self._path}")
+            return False
+        p = self._pending.setdefault(topic, [0, 0])
+        p[0] += 1
+        p[1] += len(data)
+        if self._file_first_log_ns == 0:
+            self._file_first_log_ns = self._file_max_log_ns = self._last_flush_log_ns = log_ns
+        elif log_ns > self._file_max_log_ns:
+            self._file_max_log_ns = log_ns
+        if (self._file_max_log_ns - self._last_flush_log_ns >= self.flush_ns
+                or now - self._last_flush_mono >= self.flush_ns):
+            self._flush()
+            if self._writer is not None and (
+                    self._fh.tell() >= self.max_file_bytes
+                    or self._file_max_log_ns - self._file_first_log_ns >= self.max_file_ns):
+                self._finish_file()  # the next write opens the next file
+        return True
+
+    def _drop(self, topic: str) -> None:
+        self.stats.dropped[topic] = self.stats.dropped.get(topic, 0) + 1
+
+    def _flush(self) -> None:
+        assert self._writer is not None
+        try:
+            self._writer.flush()
+            if self.fsync:
+                os.fsync(self._fh.fileno())
+        except OSError as exc:
+            self._fail(exc, f"cannot write {self._path}")
+            return
+        self._commit_pending()
+        self.stats.flushes += 1
+        self._last_flush_mono = self._clock()
+        self._last_flush_log_ns = self._file_max_log_ns
+        if not self._ensure_space():
+            self._finish_file()
+            self._reason = self._low_space_reason()
+            self._retry_at = self._clock() + self.retry_ns
+            self._report(RecorderError(self._reason))
+
+    def _commit_pending(self) -> None:
+        for topic, (n, b) in self._pending.items():
+            self.stats.messages[topic] = self.stats.messages.get(topic, 0) + n
+            self.stats.payload_bytes[topic] = self.stats.payload_bytes.get(topic, 0) + b
+        self._pending.clear()
+
+    def _lose_pending(self) -> None:
+        for topic, (n, _b) in self._pending.items():
+            self.stats.dropped[topic] = self.stats.dropped.get(topic, 0) + n
+        self._pending.clear()
+
+    # -- files
+    def _open(self, log_ns: int, now: int) -> bool:
+        try:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            self._fail(exc, f"cannot create recording folder {self.out_dir}")
+            return False
+        if not self._ensure_space():
+            self._reason = self._low_space_reason()
+            self._retry_at = now + self.retry_ns
+            self.stats.errors += 1
+            self._report(RecorderError(self._reason))
+            return False
+        stamp = _dt.datetime.fromtimestamp(log_ns / NS, _dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+        path = None
+        try:
+            for _ in range(1000):
+                self._seq += 1
+                path = self.out_dir / f"{self.prefix}-{stamp}-{self._seq:04d}.mcap"
+                try:
+                    fh = open(path, "xb")
+                    break
+                except FileExistsError:
+                    continue
+            else:
+                raise FileExistsError(f"no free file name for {stamp} in {self.out_dir}")
+            self._fh, self._path = fh, path
+            # No attachment index: mcap 1.6 writes an empty attachment-index
+            # group's summary offset, which an independent checker
+            # (pymcap-cli doctor) rightly flags; we write no attachments.
+            w = Writer(fh, chunk_size=self.chunk_size, compression=CompressionType.ZSTD,
+                       index_types=IndexType.CHUNK | IndexType.MESSAGE | IndexType.METADATA)
+            w.start(profile="", library=f"midspan {__version__}")
+            self._channels = {}
+            for topic, (name, sch, _req) in self._schemas.items():
+                sid = w.register_schema(name, "jsonschema", json.dumps(sch).encode())
+                self._channels[topic] = w.register_channel(topic, "json", sid)
+            w.add_metadata("midspan", {
+                "software_version": __version__, "leap_s": str(self.leap_s),
+                "file_index": str(self._seq), "log_time": "UTC Unix ns from GPS time and leap_s",
+                "max_file_bytes": str(self.max_file_bytes),
+                "max_file_s": str(self.max_file_ns / NS),
+                "flush_s": str(self.flush_ns / NS)})
+            for name, rec in self._metadata.items():
+                w.add_metadata(name, rec)
+            self._writer = w
+            w.flush()
+            if self.fsync:
+                os.fsync(fh.fileno())
+        except OSError as exc:
+            self._fail(exc, f"cannot open a recording in {self.out_dir}"
+                       if path is None else f"cannot write {path}")
+            return False
+        self.stats.files_opened += 1
+        self._file_first_log_ns = 0
+        self._last_flush_mono = now
+        self._reason = ""
+        return True
+
+    def _finish_file(self) -> None:
+        if self._writer is None:
+            return
+        try:
+            self._writer.finish()
+            self._fh.flush()
+            if self.fsync:
+                os.fsync(self._fh.fileno())
+            size = self._fh.tell()
+            self._fh.close()
+        except OSError as exc:
+            self._fail(exc, f"cannot finish {self._path}")
+            return
+        self._commit_pending()
+        self.stats.file_bytes += size
+        self._finished.append(self._path)
+        self._writer, self._fh, self._path = None, None, None
+
+    def _fail(self, exc: OSError, what: str) -> None:
+        """Close the broken file (what was flushed stays), count, report, retry later."""
+        self._lose_pending()
+        if self._fh is not None:
+            try:
+                size = os.fstat(self._fh.fileno()).st_size
+            except (OSError, ValueError):
+                size = 0
+            try:
+                self._fh.close()  # CPython closes the fd even if the final flush fails
+            except (OSError, ValueError):
+                pass
+            self.stats.file_bytes += size
+            if self._path is not None:
+                self._finished.append(self._path)
+        self._writer, self._fh, self._path = None, None, None
+        reason = f"{what}: {exc.strerror or exc}" if isinstance(exc, OSError) else f"{what}: {exc}"
+        self._reason = reason
+        self.stats.errors += 1
+        self._retry_at = self._clock() + self.retry_ns
+        self._report(RecorderError(reason))
+
+    def _report(self, err: RecorderError) -> None:
+        if self._on_error is not None:
+            self._on_error(err)
+
+    # -- retention
+    def _free(self) -> int:
+        return int(self._disk_usage(str(self.out_dir)).free)
+
+    def _low_space_reason(self) -> str:
+        try:
+            free = self._free()
+        except OSError as exc:
+            return f"cannot check free space of {self.out_dir}: {exc.strerror or exc}"
+        return (f"free disk in {self.out_dir} is {free} bytes, below the floor min_free_bytes="
+                f"{self.min_free_bytes}, and deleting the older recordings would not reach it; "
+                f"not recording until space is freed")
+
+    def recordings(self) -> list[Path]:
+        """This recorder's files in ``out_dir`` (any run), oldest first."""
+        try:
+            files = [p for p in self.out_dir.glob(f"{self.prefix}-*.mcap") if p.is_file()]
+        except OSError:
+            return []
+
+        def age(p: Path) -> tuple[float, str]:
+            try:
+                return (p.stat().st_mtime, p.name)
+            except OSError:
+                return (0.0, p.name)
+        return sorted(files, key=age)
+
+    def _ensure_space(self) -> bool:
+        """Delete the oldest finished recordings until free >= floor; False if impossible."""
+        try:
+            free = self._free()
+            if free >= self.min_free_bytes:
+                return True
+            olds = [p for p in self.recordings() if p != self._path]
+            sizes = {}
+            for p in olds:
+                try:
+                    sizes[p] = p.stat().st_size
+                except OSError:
+                    pass
+            if free + sum(sizes.values()) < self.min_free_bytes:
+                # Something else is filling the disk: deleting our recordings
+                # would lose them without reaching the floor. Keep them, stop.
+                return False
+            for old in olds:
+                try:
+                    size = old.stat().st_size
+                    old.unlink()
+                except OSError:
+                    continue
+                self.stats.files_deleted += 1
+                self.stats.deleted_bytes += size
+                if self._free() >= self.min_free_bytes:
+                    return True
+            return False
+        except OSError:
+            return False
+
+
+def _flat_strings(rec: Mapping[str, Any]) -> dict[str, str]:
+    """MCAP metadata is string -> string: nested values are stored as JSON."""
+    out = {}
+    for k, v in rec.items():
+        out[str(k)] = v if isinstance(v, str) else json.dumps(v, sort_keys=True, default=str)
+    return out

@@ -1,0 +1,359 @@
+"""The recorded topics: their JSON schemas (written into every MCAP file) and
+the functions that turn the pipeline's values into message payloads.
+
+Every message is a JSON object whose schema is in the file (schema encoding
+``jsonschema``, message encoding ``json``), so Foxglove and any MCAP reader
+can decode and plot it without this code. Field names carry their unit and
+timebase. Two shapes are used:
+
+* one value per field per message (``/fusion/state``, ``/gnss/fix``,
+  ``/sim/truth``, ...): each field is directly a time series in Foxglove;
+* equal-length arrays per message for the 100 Hz-1 kHz sample streams that
+  arrive in FIFO batches (``/imu/accel``): one message per FIFO read keeps
+  the MCAP per-message overhead (record header + 16-byte index entry) off
+  every sample, which is what keeps a day under 1 GB (see
+  ``benchmarks/recorder_storage.py``). Foxglove plots them with a slice
+  path such as ``/imu/accel.accel_z_mps2[:]``.
+
+The raw channels (``/imu/raw``, ``/gnss/raw``, ``/pps``) are lossless: the
+register counts as JSON integers, the receiver bytes in base64, the edges with
+their kernel sequence numbers, so ``midspan replay`` can re-run time sync and
+fusion from them.
+
+Derived floats are rounded to a stated resolution far below the sensor noise
+(``_RES``): a 17-digit repr of noise compresses badly and tells nothing.
+"""
+from __future__ import annotations
+
+import base64
+import json
+import math
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+FIX_TYPES = ("none", "single", "dgps", "rtk_float", "rtk_fixed")
+
+# Resolution of derived floats on disk. Accelerometer noise is ~25 ug/sqrt(Hz)
+# (2.5e-4 m/s^2 at 100 Hz), GNSS height noise is mm: these are 100-1000x finer.
+_RES = {"accel_mps2": 7, "m": 6, "mps": 7, "mps2": 8, "scale": 9, "hz": 6, "s": 9}
+
+
+def _num(desc: str, unit: str | None = None, *, integer: bool = False,
+         nullable: bool = False) -> dict:
+    typ: Any = "integer" if integer else "number"
+    if nullable:
+        typ = [typ, "null"]
+    d = {"type": typ, "description": desc + (f" [{unit}]" if unit else "")}
+    return d
+
+
+def _arr(item: dict, desc: str) -> dict:
+    return {"type": "array", "items": item, "description": desc}
+
+
+_T_GPS = _num("GPS time since 1980-01-06 00:00:00, no leap seconds", "ns", integer=True)
+
+# topic -> (schema name, title, properties, required). Properties are the
+# JSON-schema fragments; "additionalProperties" is allowed so a stage may add
+# diagnostic fields without a schema change.
+TOPICS: dict[str, tuple[str, str, dict, tuple[str, ...]]] = {
+    "/imu/raw": (
+        "midspan.imu.Raw", "Accelerometer FIFO read, raw register counts (lossless)",
+        {
+            "t_mono_start_ns": _num("host CLOCK_MONOTONIC just before the FIFO transaction", "ns", integer=True),
+            "t_mono_ns": _num("host CLOCK_MONOTONIC when the transaction returned", "ns", integer=True),
+            "overrun": {"type": "boolean", "description": "FIFO overflowed before this read: samples were lost"},
+            "part": {"type": "string", "description": "accelerometer part, adxl355 or adxl345"},
+            "odr_hz": _num("configured output data rate", "Hz"),
+            "n": _num("number of samples (rows of counts)", integer=True),
+            "counts": _arr({"type": "array", "items": {"type": "integer"}, "minItems": 3, "maxItems": 3},
+                           "(n, 3) raw register counts, sensor axes x, y, z"),
+            "dropped_sets": _num("partial or resynchronised sets discarded in this read", integer=True),
+            "temperature_c": _num("die temperature", "degC", nullable=True),
+        },
+        ("t_mono_start_ns", "t_mono_ns", "overrun", "n", "counts"),
+    ),
+    "/imu/accel": (
+        "midspan.imu.Accel", "Specific force per sample of one FIFO read (equal-length arrays)",
+        {
+            "t_gps_ns": _arr(_num("sample time", "ns", integer=True), "GPS time of each sample [ns]"),
+            "accel_x_mps2": _arr(_num("x"), "specific force, sensor x axis [m/s^2]"),
+            "accel_y_mps2": _arr(_num("y"), "specific force, sensor y axis [m/s^2]"),
+            "accel_z_mps2": _arr(_num("z"), "specific force, sensor z axis [m/s^2]"),
+        },
+        ("t_gps_ns", "accel_x_mps2", "accel_y_mps2", "accel_z_mps2"),
+    ),
+    "/gnss/raw": (
+        "midspan.gnss.Raw", "Receiver bytes exactly as read from the port (lossless, base64)",
+        {
+            "t_mono_ns": _num("host CLOCK_MONOTONIC when the read returned", "ns", integer=True),
+            "source": {"type": "string", "description": "port the bytes came from"},
+            "n_bytes": _num("length of the decoded data", "bytes", integer=True),
+            "data_b64": {"type": "string", "contentEncoding": "base64",
+                         "description": "the bytes, base64 (RFC 4648)"},
+        },
+        ("t_mono_ns", "n_bytes", "data_b64"),
+    ),
+    "/gnss/fix": (
+        "midspan.gnss.Fix", "Navigation solution of the receiver",
+        {
+            "t_gps_ns": _T_GPS,
+            "t_mono_ns": _num("host CLOCK_MONOTONIC of the read that completed the fix", "ns", integer=True),
+            "fix_type": {"type": "string", "enum": list(FIX_TYPES), "description": "solution type"},
+            "fix_quality": _num("fix type as the NMEA GGA quality code (plottable)", integer=True),
+            "height_m": _num("ellipsoidal height of the antenna phase centre", "m"),
+            "sigma_v_m": _num("receiver's vertical 1-sigma", "m", nullable=True),
+            "height_msl_m": _num("height above mean sea level", "m", nullable=True),
+            "lat_deg": _num("latitude", "deg", nullable=True),
+            "lon_deg": _num("longitude", "deg", nullable=True),
+            "sigma_h_m": _num("receiver's horizontal 1-sigma", "m", nullable=True),
+            "num_sats": _num("satellites used", integer=True, nullable=True),
+            "correction_age_s": _num("age of RTK/DGPS corrections", "s", nullable=True),
+            "source": {"type": "string", "description": "messages the fix was built from"},
+        },
+        ("t_gps_ns", "fix_type", "height_m", "sigma_v_m"),
+    ),
+    "/pps": (
+        "midspan.pps.Edge", "One PPS edge as libgpiod reported it (lossless)",
+        {
+            "t_mono_ns": _num("kernel timestamp of the edge", "ns", integer=True),
+            "t_gps_ns": _num("GPS time of the pulse, once time sync knows it", "ns", integer=True, nullable=True),
+            "line_offset": _num("GPIO line offset", integer=True),
+            "global_seqno": _num("sequence number across the request", integer=True),
+            "line_seqno": _num("sequence number on this line; a jump means lost events", integer=True),
+            "rising": {"type": "boolean", "description": "rising edge"},
+        },
+        ("t_mono_ns", "line_seqno"),
+    ),
+    "/timesync/state": (
+        "midspan.timesync.State", "Host-clock to GPS-time model",
+        {
+            "t_gps_ns": _T_GPS,
+            "locked": {"type": "boolean", "description": "PPS lock"},
+            "offset_ns": _num("GPS minus host monotonic", "ns", integer=True, nullable=True),
+            "drift_ppm": _num("host clock rate error", "ppm", nullable=True),
+            "sigma_ns": _num("1-sigma uncertainty of a mapped time", "ns", nullable=True),
+            "odr_measured_hz": _num("measured accelerometer sample rate", "Hz", nullable=True),
+            "leap_s": _num("GPS - UTC", "s", integer=True, nullable=True),
+        },
+        ("t_gps_ns",),
+    ),
+    "/fusion/state": (
+        "midspan.fusion.State", "Fused vertical state, one epoch",
+        {
+            "t_gps_ns": _T_GPS,
+            "height_m": _num("fused ellipsoidal height", "m"),
+            "sigma_m": _num("1-sigma of height_m", "m"),
+            "dynamic_m": _num("dynamic displacement (height minus its slow part)", "m"),
+            "vel_mps": _num("vertical velocity, up", "m/s"),
+            "bias_mps2": _num("estimated accelerometer bias", "m/s^2"),
+            "scale": _num("estimated accelerometer scale factor", "1"),
+            "lag_s": _num("smoother lag of this estimate", "s", nullable=True),
+            "nis": _num("normalised innovation squared of the last GNSS update", nullable=True),
+        },
+        ("t_gps_ns", "height_m", "sigma_m", "dynamic_m", "vel_mps", "bias_mps2", "scale"),
+    ),
+    "/fusion/modes": (
+        "midspan.fusion.Modes", "Vibration modes found in the last spectrum window",
+        {
+            "t_gps_ns": _T_GPS,
+            "window_s": _num("length of the analysed window", "s"),
+            "freq_hz": _arr(_num("frequency"), "mode frequencies [Hz]"),
+            "amplitude_m": _arr(_num("amplitude"), "mode displacement amplitudes [m]"),
+            "damping": _arr(_num("damping ratio", nullable=True), "damping ratios [1]"),
+            "mode1_hz": _num("first mode frequency (plottable)", "Hz", nullable=True),
+        },
+        ("t_gps_ns", "freq_hz"),
+    ),
+    "/health": (
+        "midspan.Health", "Health of the appliance and each device",
+        {
+            "t_gps_ns": _T_GPS,
+            "state": {"type": "string", "enum": ["ok", "degraded", "failed"], "description": "worst device state"},
+            "devices": {"type": "object", "description": "per device: {state, reason, ...}",
+                        "additionalProperties": {"type": "object"}},
+            "dropped_samples": _num("samples lost since start", integer=True, nullable=True),
+            "recorder_dropped": _num("messages the recorder could not write", integer=True, nullable=True),
+        },
+        ("t_gps_ns", "state"),
+    ),
+    "/sim/truth": (
+        "midspan.sim.Truth", "Simulated true motion",
+        {
+            "t_gps_ns": _T_GPS,
+            "height_m": _num("true ellipsoidal height", "m"),
+            "dynamic_m": _num("true dynamic displacement", "m", nullable=True),
+            "vel_mps": _num("true vertical velocity", "m/s", nullable=True),
+            "accel_mps2": _num("true vertical acceleration", "m/s^2", nullable=True),
+        },
+        ("t_gps_ns", "height_m"),
+    ),
+}
+
+
+def json_schema(topic: str) -> dict:
+    """The JSON schema (draft 2020-12) of a topic's messages."""
+    _name, title, props, required = TOPICS[topic]
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": title,
+        "type": "object",
+        "properties": props,
+        "required": list(required),
+        "additionalProperties": True,
+    }
+
+
+def schema_name(topic: str) -> str:
+    return TOPICS[topic][0]
+
+
+def required_fields(topic: str) -> frozenset[str]:
+    return frozenset(TOPICS[topic][3])
+
+
+def _r(x: float | None, digits: int) -> float | None:
+    if x is None:
+        return None
+    x = float(x)
+    if not math.isfinite(x):
+        return None
+    return round(x, digits)
+
+
+def _ra(a: Any, digits: int) -> list:
+    arr = np.asarray(a, dtype=np.float64)
+    out = np.round(arr, digits)
+    if np.all(np.isfinite(out)):
+        return out.tolist()
+    return [None if not math.isfinite(v) else v for v in out.tolist()]
+
+
+# ---------------------------------------------------------------- payloads
+
+def imu_raw(batch: Any) -> dict:
+    """``/imu/raw`` from a ``drivers.types.AccelBatch`` (lossless)."""
+    counts = np.asarray(batch.counts)
+    return {
+        "t_mono_start_ns": int(batch.t_mono_start_ns),
+        "t_mono_ns": int(batch.t_mono_ns),
+        "overrun": bool(batch.overrun),
+        "part": str(batch.part),
+        "odr_hz": float(batch.odr_hz),
+        "n": int(len(counts)),
+        "counts": counts.astype(np.int64).tolist(),
+        "dropped_sets": int(getattr(batch, "dropped_sets", 0)),
+        "temperature_c": _r(getattr(batch, "temperature_c", None), 3),
+    }
+
+
+def imu_raw_counts(payload: Mapping) -> np.ndarray:
+    """The (n, 3) int32 counts back from an ``/imu/raw`` payload."""
+    counts = np.asarray(payload["counts"], dtype=np.int32)
+    return counts.reshape(-1, 3)
+
+
+def imu_accel(t_gps_ns: Sequence[int], accel_mps2: Any) -> dict:
+    """``/imu/accel`` from per-sample GPS times and (n, 3) specific force."""
+    a = np.asarray(accel_mps2, dtype=np.float64).reshape(-1, 3)
+    t = np.asarray(t_gps_ns, dtype=np.int64)
+    if len(t) != len(a):
+        raise ValueError(f"imu_accel: {len(t)} times for {len(a)} samples")
+    d = _RES["accel_mps2"]
+    return {"t_gps_ns": t.tolist(), "accel_x_mps2": _ra(a[:, 0], d),
+            "accel_y_mps2": _ra(a[:, 1], d), "accel_z_mps2": _ra(a[:, 2], d)}
+
+
+def gnss_raw(t_mono_ns: int, data: bytes, source: str = "gnss") -> dict:
+    """``/gnss/raw`` (or any raw byte stream): the bytes in base64."""
+    return {"t_mono_ns": int(t_mono_ns), "source": source, "n_bytes": len(data),
+            "data_b64": base64.b64encode(bytes(data)).decode("ascii")}
+
+
+def raw_bytes_data(payload: Mapping) -> bytes:
+    """The bytes back from a ``/gnss/raw`` payload (checks the length)."""
+    data = base64.b64decode(payload["data_b64"], validate=True)
+    if "n_bytes" in payload and len(data) != payload["n_bytes"]:
+        raise ValueError(f"raw bytes: n_bytes says {payload['n_bytes']}, data has {len(data)}")
+    return data
+
+
+_GGA = {"none": 0, "single": 1, "dgps": 2, "rtk_float": 5, "rtk_fixed": 4}
+
+
+def gnss_fix(fix: Any) -> dict:
+    """``/gnss/fix`` from a ``drivers.types.GnssFix``."""
+    ft = getattr(fix.fix_type, "value", fix.fix_type)
+    if ft not in _GGA:
+        raise ValueError(f"gnss_fix: fix_type {ft!r} is not one of {', '.join(FIX_TYPES)}")
+    return {
+        "t_gps_ns": int(fix.t_gps_ns), "t_mono_ns": int(fix.t_mono_ns),
+        "fix_type": ft, "fix_quality": _GGA[ft],
+        "height_m": _r(fix.height_m, _RES["m"]), "sigma_v_m": _r(fix.sigma_v_m, _RES["m"]),
+        "height_msl_m": _r(fix.height_msl_m, _RES["m"]),
+        "lat_deg": _r(fix.lat_deg, 10), "lon_deg": _r(fix.lon_deg, 10),
+        "sigma_h_m": _r(fix.sigma_h_m, _RES["m"]), "num_sats": fix.num_sats,
+        "correction_age_s": _r(fix.correction_age_s, 3), "source": fix.source,
+    }
+
+
+def pps(edge: Any, t_gps_ns: int | None = None) -> dict:
+    """``/pps`` from a ``drivers.types.Edge`` (and its GPS time if known)."""
+    return {"t_mono_ns": int(edge.t_mono_ns), "t_gps_ns": None if t_gps_ns is None else int(t_gps_ns),
+            "line_offset": int(edge.line_offset), "global_seqno": int(edge.global_seqno),
+            "line_seqno": int(edge.line_seqno), "rising": bool(edge.rising)}
+
+
+def fusion_state(t_gps_ns: int, height_m: float, sigma_m: float, dynamic_m: float,
+                 vel_mps: float, bias_mps2: float, scale: float, **extra: Any) -> dict:
+    """``/fusion/state`` for one epoch (extra fields are kept as given)."""
+    out = {"t_gps_ns": int(t_gps_ns), "height_m": _r(height_m, _RES["m"]),
+           "sigma_m": _r(sigma_m, _RES["m"]), "dynamic_m": _r(dynamic_m, _RES["m"]),
+           "vel_mps": _r(vel_mps, _RES["mps"]), "bias_mps2": _r(bias_mps2, _RES["mps2"]),
+           "scale": _r(scale, _RES["scale"])}
+    out.update(extra)
+    return out
+
+
+def sim_truth(t_gps_ns: int, height_m: float, **extra: Any) -> dict:
+    out = {"t_gps_ns": int(t_gps_ns), "height_m": _r(height_m, _RES["m"])}
+    out.update({k: (_r(v, _RES["m"]) if isinstance(v, float) else v) for k, v in extra.items()})
+    return out
+
+
+def encode(payload: Mapping) -> bytes:
+    """Compact JSON; NaN and infinities (not JSON) become null."""
+    try:
+        return json.dumps(payload, separators=(",", ":"), allow_nan=False).encode()
+    except (ValueError, TypeError):
+        return json.dumps(_plain(payload), separators=(",", ":"), allow_nan=False).encode()
+
+
+def _finite(x: Any) -> Any:
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    return x
+
+
+def _plain(x: Any) -> Any:
+    """numpy scalars/arrays and enums to JSON types (slow path)."""
+    if isinstance(x, np.ndarray):
+        return _finite(x.tolist())
+    if isinstance(x, np.generic):
+        return _finite(x.item())
+    if isinstance(x, dict):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    if hasattr(x, "value") and isinstance(getattr(x, "value"), (str, int, float)):
+        return x.value
+    if isinstance(x, bytes):
+        return base64.b64encode(x).decode("ascii")
+    if isinstance(x, float):
+        return _finite(x)
+    return x
