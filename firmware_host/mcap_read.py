@@ -23,8 +23,8 @@ from pathlib import Path
 from typing import Iterable, Iterator
 
 from mcap.exceptions import McapError
-from mcap.records import Channel, DataEnd, Footer, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.records import Channel, Chunk, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
 
 try:  # zstandard raises its own error on a damaged frame
     from zstandard import ZstdError as _ZstdError
@@ -56,6 +56,7 @@ class FileReport:
     error: str = ""  # why reading stopped early ("" when complete)
     messages: int = 0
     bytes: int = 0
+    damaged_chunks: int = 0  # chunks whose data failed to decompress or its CRC: skipped
 
 
 @dataclass
@@ -115,35 +116,47 @@ def _records(path: str, report: FileReport, metadata: dict | None) -> Iterator[t
     """Messages of one file in file order; stops quietly at a cut."""
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
+    complete = False
     try:
         report.bytes = os.path.getsize(path)
         with open(path, "rb") as fh:
-            reader = StreamReader(fh, record_size_limit=1 << 30)
-            for rec in reader.records:
-                if isinstance(rec, Message):
-                    ch = channels.get(rec.channel_id)
-                    if ch is None:
-                        continue  # a message before its channel: not ours to guess
-                    report.messages += 1
-                    yield ch.topic, rec, ch, schemas.get(ch.schema_id)
-                elif isinstance(rec, Channel):
-                    channels[rec.id] = rec
-                elif isinstance(rec, Schema):
-                    schemas[rec.id] = rec
-                elif isinstance(rec, Metadata):
-                    if metadata is not None:
-                        metadata[rec.name] = dict(rec.metadata)
-                elif isinstance(rec, DataEnd):
-                    pass
-                elif isinstance(rec, Footer):
-                    report.complete = True
+            # emit_chunks: a chunk whose data is damaged (CRC, zstd) is skipped
+            # and counted, and reading goes on with the next record.
+            reader = StreamReader(fh, emit_chunks=True, record_size_limit=1 << 30)
+            for outer in reader.records:
+                if isinstance(outer, Chunk):
+                    try:
+                        inner = breakup_chunk(outer, validate_crc=True)
+                    except _CUT_ERRORS:
+                        report.damaged_chunks += 1
+                        continue
+                else:
+                    inner = (outer,)
+                for rec in inner:
+                    if isinstance(rec, Message):
+                        ch = channels.get(rec.channel_id)
+                        if ch is None:
+                            continue  # a message before its channel: not ours to guess
+                        report.messages += 1
+                        yield ch.topic, rec, ch, schemas.get(ch.schema_id)
+                    elif isinstance(rec, Channel):
+                        channels[rec.id] = rec
+                    elif isinstance(rec, Schema):
+                        schemas[rec.id] = rec
+                    elif isinstance(rec, Metadata):
+                        if metadata is not None:
+                            metadata[rec.name] = dict(rec.metadata)
+            complete = True  # the footer and the closing magic were read
     except _CUT_ERRORS as exc:
         report.error = (f"{path}: file ends inside a record after {report.messages} messages "
                         f"(cut off mid-write?): {type(exc).__name__} {exc}").rstrip()
+        if report.bytes == 0:
+            report.error = f"{path}: empty file"
     except OSError as exc:
         report.error = f"{path}: {exc.strerror or exc}"
-    if not report.complete and not report.error:
-        report.error = f"{path}: no footer (file still being written or cut off)"
+    report.complete = complete and report.damaged_chunks == 0
+    if report.damaged_chunks and not report.error:
+        report.error = f"{path}: {report.damaged_chunks} damaged chunk(s) skipped"
 
 
 def _decode(data: bytes, ch: Channel) -> dict:
