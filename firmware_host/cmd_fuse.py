@@ -1,0 +1,167 @@
+"""``midspan fuse``: offline fusion of existing GNSS and accelerometer CSV files.
+
+    midspan fuse --gnss GNSS.csv --accel ACCEL.csv --out FUSED.csv [--report REPORT.json] [--mode offline|online]
+
+With no files it runs the paper's simulation trial (section 5, Table 1) and
+compares the result with the simulated truth.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+
+from fusion.config import FusionConfig
+from fusion.errors import InputError
+from fusion.model import SENSOR_MODELS
+from fusion.pipeline import PipelineResult, run
+
+from .fuse_io import check_increasing, median_rate_hz, read_table, write_csv_atomic
+
+FUSED_COLUMNS = ["time_s", "height_m", "vel_mps", "bias_mps2", "scale", "sigma_m",
+                 "dynamic_m", "long_period_m", "lever_m"]
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("fuse", help="fuse GNSS and accelerometer CSV files (offline)",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--gnss", metavar="GNSS.csv", help="columns time_s, height_m [, quality, sigma_m]")
+    p.add_argument("--accel", metavar="ACCEL.csv", help="columns time_s, accel_mps2 (vertical specific force)")
+    p.add_argument("--out", metavar="FUSED.csv", help="one row per accelerometer epoch")
+    p.add_argument("--report", metavar="REPORT.json", help="frequencies, bias, scale factor, gating")
+    p.add_argument("--mode", choices=("offline", "online"), default="offline",
+                   help="offline: best estimate from all data (default); online: the live stream")
+    p.add_argument("--sensor", choices=sorted(SENSOR_MODELS), default="crossbow-imu400cc",
+                   help="accelerometer error model (default: the paper's Table 1)")
+    p.add_argument("--gravity", type=float, metavar="MPS2",
+                   help="nominal gravity in the accelerometer signal (default: detected)")
+    p.add_argument("--cutoff-hz", type=float, default=0.2, help="multipath/dynamic split (default 0.2 Hz)")
+    p.add_argument("--lag-s", type=float, default=None, help="least lag of the online stream")
+    p.add_argument("--export-trial", metavar="DIR",
+                   help="write the built-in paper trial as GNSS.csv, ACCEL.csv and TRUTH.csv into DIR and stop")
+    p.add_argument("--seed", type=int, default=0, help="seed of the built-in trial")
+    p.set_defaults(func=main)
+
+
+def config_from(args) -> FusionConfig:
+    cfg = FusionConfig(sensor=SENSOR_MODELS[args.sensor], gravity_mps2=args.gravity,
+                       multipath_cutoff_hz=args.cutoff_hz)
+    if args.lag_s is not None:
+        cfg = cfg.with_(lag_s=args.lag_s)
+    return cfg
+
+
+def load_inputs(gnss_path: str, accel_path: str, cfg: FusionConfig):
+    g = read_table(gnss_path, ["time_s", "height_m"], ["quality", "sigma_m"], integer=("quality",))
+    a = read_table(accel_path, ["time_s", "accel_mps2"])
+    for t in (g, a):
+        check_increasing(t)
+    if "sigma_m" in g.columns and np.any(g.columns["sigma_m"] < 0):
+        i = int(np.argmax(g.columns["sigma_m"] < 0))
+        raise InputError(gnss_path, int(g.lines[i]), "column sigma_m is negative")
+    rg, ra = median_rate_hz(g), median_rate_hz(a)
+    if rg < cfg.min_gnss_hz:
+        raise InputError(gnss_path, None, f"GNSS rate {rg:.3g} Hz is too low to fuse (at least {cfg.min_gnss_hz:g} Hz)")
+    if ra < cfg.min_accel_hz:
+        raise InputError(accel_path, None, f"accelerometer rate {ra:.3g} Hz is too low to fuse "
+                                           f"(at least {cfg.min_accel_hz:g} Hz)")
+    tg, ta = g.columns["time_s"], a.columns["time_s"]
+    lo, hi = max(tg[0], ta[0]), min(tg[-1], ta[-1])
+    if hi - lo < cfg.init_window_s:
+        raise InputError(gnss_path, None,
+                         f"times do not overlap with {accel_path} long enough to fuse: GNSS {tg[0]:.3f}-{tg[-1]:.3f} s, "
+                         f"accelerometer {ta[0]:.3f}-{ta[-1]:.3f} s (need {cfg.init_window_s:g} s in common)")
+    return g, a
+
+
+def write_outputs(res: PipelineResult, out: str | None, report: str | None, extra: dict | None = None) -> None:
+    s = res.series
+    if out:
+        cols = [s.time_s, s.height_m, s.vel_mps, s.bias_mps2, s.scale, s.sigma_m, res.dynamic_m,
+                res.long_period_m, s.lever_m]
+        write_csv_atomic(out, FUSED_COLUMNS, cols,
+                         ["%.6f", "%.6f", "%.6f", "%.6f", "%.8f", "%.6f", "%.6f", "%.6f", "%.6f"])
+    if report:
+        rep = res.report()
+        if extra:
+            rep.update(extra)
+        tmp = report + ".tmp"
+        with open(tmp, "w") as fh:
+            json.dump(rep, fh, indent=2)
+            fh.write("\n")
+        os.replace(tmp, report)
+
+
+def main(args) -> int:
+    cfg = config_from(args)
+    if args.export_trial:
+        return export_trial(args.export_trial, args.seed)
+    if not (args.gnss or args.accel):
+        return builtin_trial(args, cfg)
+    missing = [n for n, v in (("--gnss", args.gnss), ("--accel", args.accel), ("--out", args.out)) if not v]
+    if missing:
+        raise InputError("command line", None, f"missing {', '.join(missing)} (see midspan fuse --help)")
+    g, a = load_inputs(args.gnss, args.accel, cfg)
+    res = run(a.columns["time_s"], a.columns["accel_mps2"], g.columns["time_s"], g.columns["height_m"],
+              g.columns.get("quality"), g.columns.get("sigma_m"), mode=args.mode, cfg=cfg)
+    write_outputs(res, args.out, args.report)
+    rep = res.report()
+    print(f"fused {rep['samples']} samples ({args.mode}) -> {args.out}; bias {rep['bias_mps2']:.4f} m/s^2, "
+          f"scale {rep['scale_ppm']:.0f} ppm, gated epochs {rep['gated_epochs']}; "
+          f"modes (Hz): {', '.join(f'{f:.3f}' for f in rep['frequencies_hz']['fused']) or 'none'}")
+    return 0
+
+
+def export_trial(folder: str, seed: int) -> int:
+    from drivers.sim.scenarios import paper_trial
+
+    os.makedirs(folder, exist_ok=True)
+    d = paper_trial(seed)
+    write_csv_atomic(os.path.join(folder, "GNSS.csv"), ["time_s", "height_m", "quality"],
+                     [d.t_gnss_s, d.height_m, d.quality], ["%.3f", "%.6f", "%d"])
+    write_csv_atomic(os.path.join(folder, "ACCEL.csv"), ["time_s", "accel_mps2"],
+                     [d.t_accel_s, d.accel_mps2], ["%.4f", "%.6f"])
+    write_csv_atomic(os.path.join(folder, "TRUTH.csv"), ["time_s", "height_m", "bias_mps2", "scale"],
+                     [d.t_accel_s, d.truth_height_m(d.t_accel_s), d.truth_bias_mps2, d.truth_scale],
+                     ["%.4f", "%.6f", "%.6f", "%.8f"])
+    print(f"wrote the paper trial (seed {seed}) to {folder}/GNSS.csv, ACCEL.csv, TRUTH.csv")
+    return 0
+
+
+def builtin_trial(args, cfg: FusionConfig) -> int:
+    from drivers.sim.scenarios import paper_trial
+
+    d = paper_trial(args.seed)
+    rms = lambda e: float(np.sqrt(np.mean(e * e)))  # noqa: E731
+    print("midspan fuse: the paper's simulation trial (Meng, Wang & Han 2014, section 5, Table 1), "
+          f"seed {args.seed}: 60 s, GNSS 5 Hz + N(0, 10 mm), accelerometer 100 Hz, GNSS blocked 30-33 s")
+    print(f"  {'stream':<22} {'RMS error':>10} {'predicted':>10}")
+    gnss_err = d.height_m - d.truth_height_m(d.t_gnss_s)
+    print(f"  {'GNSS alone':<22} {rms(gnss_err) * 1e3:>8.2f} mm {'10.00 mm':>10}")
+    results = {}
+    for mode in ("offline", "online"):
+        res = run(d.t_accel_s, d.accel_mps2, d.t_gnss_s, d.height_m, d.quality, None, mode=mode, cfg=cfg)
+        results[mode] = res
+        s = res.series
+        if mode == "offline":
+            c = res.causal
+            print(f"  {'causal filter':<22} {rms(c.height_m - d.truth_height_m(c.time_s)) * 1e3:>8.2f} mm "
+                  f"{rms(c.sigma_m) * 1e3:>7.2f} mm")
+        label = "offline (RTS smoother)" if mode == "offline" else f"online (lag {cfg.lag_s:g}-{cfg.max_latency_s:g} s)"
+        print(f"  {label:<22} {rms(s.height_m - d.truth_height_m(s.time_s)) * 1e3:>8.2f} mm "
+              f"{rms(s.sigma_m) * 1e3:>7.2f} mm")
+    rep = results["offline"].report()
+    print(f"  paper (offline): 4.1 mm")
+    print(f"  bias {rep['bias_mps2'] * 1e3:.1f} mm/s^2 (truth at start {d.truth_bias_mps2[0] * 1e3:.1f}), "
+          f"scale {rep['scale_ppm']:.0f} ppm (truth {d.truth_scale[0] * 1e6:.0f}), gated epochs {rep['gated_epochs']}")
+    for k in ("gnss", "accel", "fused"):
+        print(f"  modes {k:<6} " + ", ".join(f"{f:.3f}" for f in rep["frequencies_hz"][k]) + " Hz")
+    print("  truth        " + ", ".join(f"{f:.3f}" for f in d.modes_hz) + " Hz")
+    if args.out or args.report:
+        write_outputs(results[args.mode], args.out, args.report)
+    print("Fuse your own files: midspan fuse --gnss GNSS.csv --accel ACCEL.csv --out FUSED.csv "
+          "(try: midspan fuse --export-trial trial/)")
+    return 0

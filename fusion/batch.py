@@ -1,0 +1,49 @@
+"""Offline fusion of two whole streams: forward filter, then the RTS
+(Bryson-Frazier) smoother over all of it."""
+from __future__ import annotations
+
+import numpy as np
+
+from .config import FusionConfig
+from .initial import InitialState, initial_state
+from .nodes import KIND_GNSS, StreamStats, build_nodes
+from .passes import ForwardFilter, NodeStore, smooth_span
+from .series import FusedSeries, FusionResult, Innovations
+
+
+def prepare(t_accel_s, accel_mps2, t_gnss_s, height_m, quality, sigma_m, cfg: FusionConfig):
+    """Measurement variances, initial state and stream statistics, as the live path computes them."""
+    var = cfg.noise.variance_m2(quality, sigma_m, len(t_gnss_s))
+    init = initial_state(t_accel_s, accel_mps2, t_gnss_s, height_m, var, cfg)
+    win = t_accel_s <= t_accel_s[0] + cfg.init_window_s
+    stats = StreamStats.from_window(t_accel_s[win], accel_mps2[win] - init.gravity_mps2 - init.x0[2])
+    return var, init, stats
+
+
+def innovations_of(store: NodeStore, upto: int | None = None) -> Innovations:
+    n = store.n if upto is None else upto
+    g = np.nonzero(store.kind[:n] == KIND_GNSS)[0]
+    return Innovations(store.t[g].copy(), store.y[g].copy(), store.S[g].copy(), store.upd[g].copy())
+
+
+def fuse_offline(t_accel_s: np.ndarray, accel_mps2: np.ndarray, t_gnss_s: np.ndarray,
+                 height_m: np.ndarray, quality: np.ndarray | None = None,
+                 sigma_m: np.ndarray | None = None, cfg: FusionConfig | None = None,
+                 init: InitialState | None = None) -> FusionResult:
+    """Best estimate from all the data. Times are float seconds in one shared timebase."""
+    cfg = cfg or FusionConfig()
+    ta = np.asarray(t_accel_s, float)
+    aa = np.asarray(accel_mps2, float)
+    tg = np.asarray(t_gnss_s, float)
+    hg = np.asarray(height_m, float)
+    var, init0, stats = prepare(ta, aa, tg, hg, quality, sigma_m, cfg)
+    init = init or init0
+    raw = aa - init.gravity_mps2
+    nodes, aidx = build_nodes(ta, raw, tg, hg, var, stats, cfg.gap_factor)
+    store = NodeStore(len(nodes))
+    ff = ForwardFilter(init, ta[0], raw[0], cfg, store)
+    ff.run(nodes.t, nodes.kind, nodes.val, nodes.raw, nodes.r, nodes.qa)
+    causal = FusedSeries.from_states(ta, store.x[aidx], store.P[aidx])
+    s_x, s_P = smooth_span(store, store.n - 1, 0, store.n - 1)
+    series = FusedSeries.from_states(ta, s_x[aidx], s_P[aidx])
+    return FusionResult(series, causal, innovations_of(store), init.gravity_mps2, ff.counters)

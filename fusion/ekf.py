@@ -1,0 +1,300 @@
+r"""Closed-loop error-state EKF of Meng, Wang & Han (2014), eq. 10-15.
+
+Nominal state ``X = [p, v, b, f, L]``: accelerometer position (m), vertical
+velocity (m/s), bias (m/s^2), scale-factor error (-), antenna-accelerometer
+offset (m). The raw vertical specific force, gravity removed, is corrected
+(closed loop, eq. 15) and integrated::
+
+    a = (a_raw - g_nom - b) / (1 + f)
+    p' = v,  v' = a,  b' = -(b - b_anchor)/tau_b,  f' = -(f - f_anchor)/tau_f,  L' = 0
+
+Between two nodes the corrected acceleration is taken as linear in time
+(trapezoid), so the double integral is exact for piecewise-linear input.
+
+Error state ``x = X_true - X`` (indices in ``fusion.model``)::
+
+    x' = F x + w,   F = [[0, 1,  0,    0,    0],
+                         [0, 0, -c,   -c a,  0],        c = 1/(1+f)
+                         [0, 0, -1/tau_b, 0, 0],
+                         [0, 0,  0, -1/tau_f, 0],
+                         [0, 0,  0,    0,    0]]
+
+(the paper writes +1 and +a with the opposite sign convention for x), and
+``w`` holds the velocity random walk (PSD ``vrw^2``), the Gauss-Markov drives
+of bias and scale (``2 sigma^2 / tau``) and the lever random walk. The
+transition over ``dt`` is ``Phi = I + F dt + F^2 dt^2 / 2``; the process noise
+is integrated in closed form for the white-acceleration part.
+
+Measurement (a GNSS epoch at its own time, between accelerometer samples
+if it falls there)::
+
+    z = p + L + v_p,  H = [1, 0, 0, 0, 1],  v_p ~ N(0, R)
+
+An epoch whose normalised innovation ``y^2/S`` exceeds the chi-square gate is
+not used (counted); if epochs keep failing the gate for ``max_gated_s`` the
+filter accepts the next one with its position variance opened by ``y^2`` (a
+real jump, not an outlier). After each update the estimate is fed back into
+the nominal state and the error state reset to zero (Fig. 1), in Joseph form.
+
+The smoothers (offline RTS and the appliance's fixed-lag) run the modified
+Bryson-Frazier backward recursion over the stored forward pass, which needs
+no matrix inverse:
+
+    at an update:  lam~ = -H' y / S + C' lam^,  Lam~ = H'H / S + C' Lam^ C,  C = I - K H
+    between nodes: lam^_{k-1} = Phi_k' lam~_k,  Lam^_{k-1} = Phi_k' Lam~_k Phi_k
+    smoothed:      X_k|N = X_k|k - P_k|k lam^_k,  P_k|N = P_k|k - P_k|k Lam^_k P_k|k
+
+The loops are compiled with numba (wheels on x86-64 and aarch64, no compiler
+needed); set NUMBA_DISABLE_JIT=1 to step through them in Python.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+# Node codes in the forward pass's ``upd`` array.
+NODE_ACCEL, NODE_UPDATE, NODE_GATED, NODE_REJECTED = 0, 1, 2, 3
+
+# Index of each parameter in the packed ``prm`` array handed to the kernels.
+PRM_QV, PRM_SB, PRM_TB, PRM_SF, PRM_TF, PRM_QL, PRM_BA, PRM_FA, PRM_GATE, PRM_MAXGATED = range(10)
+N_PRM = 10
+
+# Carry (the filter's scalar state between calls).
+C_T, C_RAW, C_GATED_SINCE, C_NGATED, C_NUPD, C_NRESYNC, C_NREJ = range(7)
+N_CARRY = 7
+
+# Stored transition: the entries of Phi that are not those of the identity.
+PHI_01, PHI_02, PHI_03, PHI_12, PHI_13, PHI_22, PHI_33 = range(7)
+N_PHI = 7
+
+
+@njit(cache=True)
+def forward(t, kind, val, raw, r, qa, x, P, carry, prm, o_x, o_P, o_upd, o_y, o_S, o_K, o_phi):
+    """Run the filter over nodes ``0..n-1`` (time-ordered); updates x, P, carry in place.
+
+    kind[i]: 0 accelerometer sample, 1 GNSS epoch. raw[i]: raw specific force
+    minus nominal gravity at the node (interpolated for GNSS epochs). val[i]:
+    GNSS height (kind 1). r[i]: measurement variance (inf: reject). qa[i]:
+    variance of unknown acceleration over the interval ending at i (gaps).
+    Outputs per node: posterior nominal state, covariance, node code,
+    innovation, its variance, gain, transition entries.
+    """
+    n = t.shape[0]
+    qv, sb, tb, sf, tf, ql = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5]
+    b_anchor, f_anchor, gate, max_gated = prm[6], prm[7], prm[8], prm[9]
+    Phi = np.eye(5)
+    tmp = np.empty((5, 5))
+    A = np.empty((5, 5))
+    for i in range(n):
+        dt = t[i] - carry[0]
+        c = 1.0 / (1.0 + x[3])
+        a0 = (carry[1] - x[2]) * c
+        a1 = (raw[i] - x[2]) * c
+        abar = 0.5 * (a0 + a1)
+        # nominal propagation, exact for linear-in-time acceleration
+        x[0] += x[1] * dt + (2.0 * a0 + a1) * dt * dt / 6.0
+        x[1] += abar * dt
+        eb = np.exp(-dt / tb)
+        ef = np.exp(-dt / tf)
+        x[2] = b_anchor + (x[2] - b_anchor) * eb
+        x[3] = f_anchor + (x[3] - f_anchor) * ef
+        # transition of the error state
+        Phi[0, 1] = dt
+        Phi[0, 2] = -c * dt * dt * 0.5
+        Phi[0, 3] = -c * abar * dt * dt * 0.5
+        Phi[1, 2] = -c * dt
+        Phi[1, 3] = -c * abar * dt
+        Phi[2, 2] = eb
+        Phi[3, 3] = ef
+        o_phi[i, 0] = Phi[0, 1]
+        o_phi[i, 1] = Phi[0, 2]
+        o_phi[i, 2] = Phi[0, 3]
+        o_phi[i, 3] = Phi[1, 2]
+        o_phi[i, 4] = Phi[1, 3]
+        o_phi[i, 5] = eb
+        o_phi[i, 6] = ef
+        # P = Phi P Phi' + Q
+        for j in range(5):
+            for k in range(5):
+                s = 0.0
+                for m in range(5):
+                    s += Phi[j, m] * P[m, k]
+                tmp[j, k] = s
+        for j in range(5):
+            for k in range(j, 5):
+                s = 0.0
+                for m in range(5):
+                    s += tmp[j, m] * Phi[k, m]
+                P[j, k] = s
+                P[k, j] = s
+        q = qa[i]
+        dt2 = dt * dt
+        P[0, 0] += qv * dt2 * dt / 3.0 + q * dt2 * dt2 * 0.25
+        P[0, 1] += qv * dt2 * 0.5 + q * dt2 * dt * 0.5
+        P[1, 0] = P[0, 1]
+        P[1, 1] += qv * dt + q * dt2
+        P[2, 2] += sb * sb * (1.0 - eb * eb)
+        P[3, 3] += sf * sf * (1.0 - ef * ef)
+        P[4, 4] += ql * dt
+        carry[0] = t[i]
+        carry[1] = raw[i]
+        code = 0
+        o_y[i] = 0.0
+        o_S[i] = 0.0
+        if kind[i] == 1:
+            if not np.isfinite(r[i]):
+                code = 3
+                carry[6] += 1
+            else:
+                y = val[i] - (x[0] + x[4])
+                S = P[0, 0] + 2.0 * P[0, 4] + P[4, 4] + r[i]
+                accept = y * y <= gate * S
+                if not accept:
+                    if not np.isfinite(carry[2]):
+                        carry[2] = t[i]
+                    elif t[i] - carry[2] >= max_gated:
+                        accept = True
+                        carry[5] += 1
+                        P[0, 0] += y * y  # open the position: the data moved, not an outlier
+                        S = P[0, 0] + 2.0 * P[0, 4] + P[4, 4] + r[i]
+                o_y[i] = y
+                o_S[i] = S
+                if accept:
+                    code = 1
+                    carry[2] = np.nan
+                    carry[4] += 1
+                    for j in range(5):
+                        o_K[i, j] = (P[j, 0] + P[j, 4]) / S
+                    # Joseph form: P = (I - K H) P (I - K H)' + K r K'
+                    for j in range(5):
+                        for k in range(5):
+                            A[j, k] = 1.0 if j == k else 0.0
+                        A[j, 0] -= o_K[i, j]
+                        A[j, 4] -= o_K[i, j]
+                    for j in range(5):
+                        for k in range(5):
+                            s = 0.0
+                            for m in range(5):
+                                s += A[j, m] * P[m, k]
+                            tmp[j, k] = s
+                    for j in range(5):
+                        for k in range(j, 5):
+                            s = 0.0
+                            for m in range(5):
+                                s += tmp[j, m] * A[k, m]
+                            s += o_K[i, j] * r[i] * o_K[i, k]
+                            P[j, k] = s
+                            P[k, j] = s
+                    # feedback and reset (the error state is zero again)
+                    for j in range(5):
+                        x[j] += o_K[i, j] * y
+                else:
+                    code = 2
+                    carry[3] += 1
+        o_upd[i] = code
+        for j in range(5):
+            o_x[i, j] = x[j]
+            for k in range(5):
+                o_P[i, j, k] = P[j, k]
+
+
+@njit(cache=True)
+def backward(o_x, o_P, o_upd, o_y, o_S, o_K, o_phi, lam, Lam, k_hi, k_lo, k_out, s_x, s_P):
+    """Modified Bryson-Frazier pass from node ``k_hi`` down to ``k_lo``.
+
+    ``lam``/``Lam`` enter as the adjoint at node k_hi (zeros at the newest
+    node) and leave as the adjoint at node k_lo - 1. Smoothed states and
+    covariances are written for nodes ``k <= k_out`` into s_x, s_P (indexed k - k_lo).
+    """
+    lt = np.empty(5)
+    Lt = np.empty((5, 5))
+    C = np.empty((5, 5))
+    tmp = np.empty((5, 5))
+    Phi = np.eye(5)
+    for k in range(k_hi, k_lo - 1, -1):
+        if k <= k_out:
+            P = o_P[k]
+            for j in range(5):
+                s = 0.0
+                for m in range(5):
+                    s += P[j, m] * lam[m]
+                s_x[k - k_lo, j] = o_x[k, j] - s
+            for j in range(5):
+                for m in range(5):
+                    s = 0.0
+                    for q in range(5):
+                        s += P[j, q] * Lam[q, m]
+                    tmp[j, m] = s
+            for j in range(5):
+                for m in range(j, 5):
+                    s = 0.0
+                    for q in range(5):
+                        s += tmp[j, q] * P[q, m]
+                    s_P[k - k_lo, j, m] = P[j, m] - s
+                    s_P[k - k_lo, m, j] = P[j, m] - s
+        if o_upd[k] == 1:
+            S = o_S[k]
+            yS = o_y[k] / S
+            # C holds (I - K H)': (K H)[j, m] = K[j] H[m] and H = [1 0 0 0 1]
+            for j in range(5):
+                for m in range(5):
+                    C[j, m] = 1.0 if j == m else 0.0
+            for j in range(5):
+                C[0, j] -= o_K[k, j]
+                C[4, j] -= o_K[k, j]
+            for j in range(5):
+                s = 0.0
+                for m in range(5):
+                    s += C[j, m] * lam[m]
+                lt[j] = s
+            lt[0] -= yS
+            lt[4] -= yS
+            for j in range(5):
+                for m in range(5):
+                    s = 0.0
+                    for q in range(5):
+                        s += C[j, q] * Lam[q, m]
+                    tmp[j, m] = s
+            for j in range(5):
+                for m in range(j, 5):
+                    s = 0.0
+                    for q in range(5):
+                        s += tmp[j, q] * C[m, q]
+                    Lt[j, m] = s
+                    Lt[m, j] = s
+            iS = 1.0 / S
+            Lt[0, 0] += iS
+            Lt[0, 4] += iS
+            Lt[4, 0] += iS
+            Lt[4, 4] += iS
+        else:
+            for j in range(5):
+                lt[j] = lam[j]
+                for m in range(5):
+                    Lt[j, m] = Lam[j, m]
+        Phi[0, 1] = o_phi[k, 0]
+        Phi[0, 2] = o_phi[k, 1]
+        Phi[0, 3] = o_phi[k, 2]
+        Phi[1, 2] = o_phi[k, 3]
+        Phi[1, 3] = o_phi[k, 4]
+        Phi[2, 2] = o_phi[k, 5]
+        Phi[3, 3] = o_phi[k, 6]
+        # lam = Phi' lt ; Lam = Phi' Lt Phi
+        for j in range(5):
+            s = 0.0
+            for m in range(5):
+                s += Phi[m, j] * lt[m]
+            lam[j] = s
+        for j in range(5):
+            for m in range(5):
+                s = 0.0
+                for q in range(5):
+                    s += Phi[q, j] * Lt[q, m]
+                tmp[j, m] = s
+        for j in range(5):
+            for m in range(j, 5):
+                s = 0.0
+                for q in range(5):
+                    s += tmp[j, q] * Phi[q, m]
+                Lam[j, m] = s
+                Lam[m, j] = s

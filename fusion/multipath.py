@@ -1,0 +1,57 @@
+"""Separating long-period GNSS error (multipath, flicker) and quasi-static
+deflection from the dynamic deflection, as in the paper's section 6.1: a
+3rd-order Chebyshev (type I) low-pass at ``cutoff_hz`` (0.2 Hz) gives the
+long-period component; the dynamic deflection is what remains.
+
+Offline the filter runs forwards and backwards (zero phase). Live, a causal
+:class:`CausalSplitter` keeps the filter state between blocks, so its output
+does not depend on the chunking (its phase lag is that of the causal filter).
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy import signal
+
+from .errors import FusionError
+
+ORDER = 3
+RIPPLE_DB = 0.5
+
+
+def design(cutoff_hz: float, fs_hz: float) -> np.ndarray:
+    if not 0.0 < cutoff_hz < 0.5 * fs_hz:
+        raise FusionError(f"multipath cutoff {cutoff_hz} Hz must lie between 0 and half the rate ({0.5 * fs_hz} Hz)")
+    return signal.cheby1(ORDER, RIPPLE_DB, cutoff_hz, btype="low", fs=fs_hz, output="sos")
+
+
+def split_long_period(x: np.ndarray, fs_hz: float, cutoff_hz: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-phase split of a uniformly sampled series into (long_period, dynamic)."""
+    x = np.asarray(x, dtype=float)
+    if len(x) < 4:
+        return x.copy(), np.zeros_like(x)
+    sos = design(cutoff_hz, fs_hz)
+    mean = float(np.mean(x))
+    pad = min(len(x) - 1, int(3 * fs_hz / cutoff_hz))
+    long = signal.sosfiltfilt(sos, x - mean, padtype="even", padlen=pad) + mean
+    return long, x - long
+
+
+class CausalSplitter:
+    """Causal version for the live stream. Not thread-safe."""
+
+    def __init__(self, fs_hz: float, cutoff_hz: float = 0.2):
+        self.sos = design(cutoff_hz, fs_hz)
+        self._zi = None
+        self._x0 = 0.0
+
+    def push(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        x = np.asarray(x, dtype=float)
+        if len(x) == 0:
+            return x.copy(), x.copy()
+        if self._zi is None:
+            # start at rest on the first value, so the datum does not ring
+            self._x0 = float(x[0])
+            self._zi = signal.sosfilt_zi(self.sos) * 0.0
+        long, self._zi = signal.sosfilt(self.sos, x - self._x0, zi=self._zi)
+        long = long + self._x0
+        return long, x - long

@@ -1,0 +1,72 @@
+"""Merging the two streams into the filter's time-ordered nodes.
+
+A GNSS epoch becomes a node at its own time; the raw acceleration there is
+interpolated between the accelerometer samples around it. An accelerometer
+interval longer than ``gap_factor`` nominal periods is a gap: the
+acceleration inside it is unknown, and its variance enters the process noise.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+KIND_ACCEL, KIND_GNSS = 0, 1
+
+
+@dataclass(frozen=True)
+class StreamStats:
+    """What the node builder needs to know of the accelerometer stream."""
+
+    dt_nominal_s: float  # median sample interval
+    accel_var_mps4: float  # variance of the kinematic acceleration (for gaps)
+
+    @classmethod
+    def from_window(cls, t_s: np.ndarray, a_mps2: np.ndarray) -> "StreamStats":
+        dt = float(np.median(np.diff(t_s))) if len(t_s) > 1 else 0.01
+        return cls(dt, float(np.var(a_mps2)) if len(a_mps2) > 1 else 0.0)
+
+
+@dataclass
+class Nodes:
+    t: np.ndarray
+    kind: np.ndarray
+    val: np.ndarray
+    raw: np.ndarray
+    r: np.ndarray
+    qa: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+
+def gap_variance(dt_s: np.ndarray, stats: StreamStats, gap_factor: float) -> np.ndarray:
+    """Unknown-acceleration variance for accelerometer intervals of length dt_s."""
+    return np.where(dt_s > gap_factor * stats.dt_nominal_s, stats.accel_var_mps4, 0.0)
+
+
+def build_nodes(t_accel: np.ndarray, raw: np.ndarray, t_gnss: np.ndarray, height: np.ndarray,
+                var_m2: np.ndarray, stats: StreamStats, gap_factor: float) -> tuple[Nodes, np.ndarray]:
+    """All nodes of two whole streams; returns them and the node index of each accel sample.
+
+    GNSS epochs outside the accelerometer's span are dropped (nothing to
+    propagate with); an epoch at the same time as a sample comes after it.
+    """
+    inside = (t_gnss >= t_accel[0]) & (t_gnss <= t_accel[-1])
+    tg, hg, vg = t_gnss[inside], height[inside], var_m2[inside]
+    # interval of each accel sample (from the previous one) and of each epoch
+    dt_a = np.diff(t_accel, prepend=t_accel[0])
+    j = np.searchsorted(t_accel, tg, side="left")
+    j = np.clip(j, 1, len(t_accel) - 1)
+    dt_g = t_accel[j] - t_accel[j - 1]
+    raw_g = np.interp(tg, t_accel, raw)
+    t = np.concatenate([t_accel, tg])
+    kind = np.concatenate([np.zeros(len(t_accel), np.int8), np.ones(len(tg), np.int8)])
+    order = np.lexsort((kind, t))
+    val = np.concatenate([np.zeros(len(t_accel)), hg])[order]
+    raws = np.concatenate([raw, raw_g])[order]
+    r = np.concatenate([np.zeros(len(t_accel)), vg])[order]
+    qa = gap_variance(np.concatenate([dt_a, dt_g]), stats, gap_factor)[order]
+    nodes = Nodes(t[order], kind[order], val, raws, r, qa)
+    accel_idx = np.nonzero(nodes.kind == KIND_ACCEL)[0]
+    return nodes, accel_idx

@@ -1,0 +1,224 @@
+"""The live stream: causal filter plus a fixed-lag smoother, fed in time order.
+
+``OnlineFuser`` takes accelerometer samples and GNSS epochs as they come
+(already merged in GPS-time order), and returns the causal estimate at once
+and the smoothed stream in blocks: at each boundary ``t_b = t_first + lag +
+m * block`` (reached when the first node at or after ``t_b`` arrives) it runs
+the backward pass from the newest node and emits every sample older than
+``t_b - lag``. A sample is therefore published between ``lag`` and
+``lag + block`` seconds after its own time, and the stream does not depend on
+how the input was chunked. ``fuse --mode online`` is this object fed with a
+whole file. Not thread-safe.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .batch import innovations_of, prepare
+from .config import FusionConfig
+from .errors import FusionError
+from .model import N_STATES
+from .nodes import Nodes, StreamStats, build_nodes
+from .passes import ForwardFilter, NodeStore, smooth_span
+from .series import FusedSeries, Innovations
+
+
+class OnlineFuser:
+    def __init__(self, cfg: FusionConfig | None = None):
+        self.cfg = cfg or FusionConfig()
+        self._pend_a_t: list[np.ndarray] = []
+        self._pend_a_v: list[np.ndarray] = []
+        self._pend_g: list[tuple[np.ndarray, ...]] = []  # (t, h, quality, sigma) before start
+        self._g_t = np.empty(0)  # GNSS epochs waiting for the accel sample after them
+        self._g_h = np.empty(0)
+        self._g_var = np.empty(0)
+        self.ff: ForwardFilter | None = None
+        self.stats: StreamStats | None = None
+        self.gravity_mps2: float | None = None
+        self._last_a_t = -np.inf
+        self._last_a_raw = 0.0
+        self._last_in = {"accelerometer": -np.inf, "GNSS": -np.inf}
+        self._next_boundary = np.inf
+        self.late_epochs = 0
+        self._innov: list[Innovations] = []
+
+    # -- input ---------------------------------------------------------------
+    def _check_order(self, t: np.ndarray, what: str) -> None:
+        if len(t) == 0:
+            return
+        if t[0] <= self._last_in[what] or np.any(np.diff(t) <= 0):
+            raise FusionError(f"{what} times do not increase at t={float(t[0]):.6f} s; "
+                              "feed the fuser in time order")
+        self._last_in[what] = float(t[-1])
+
+    def push_accel(self, t_s, accel_mps2) -> tuple[FusedSeries, FusedSeries]:
+        """Accelerometer samples (raw vertical specific force). Returns (causal, smoothed) new rows."""
+        t = np.asarray(t_s, float)
+        a = np.asarray(accel_mps2, float)
+        self._check_order(t, "accelerometer")
+        if self.ff is None:
+            self._pend_a_t.append(t)
+            self._pend_a_v.append(a)
+            return self._try_start()
+        return self._advance(t, a - self.gravity_mps2)
+
+    def push_gnss(self, t_s, height_m, quality=None, sigma_m=None) -> None:
+        """GNSS epochs (antenna height, GGA quality, optional reported sigma)."""
+        t = np.asarray(t_s, float)
+        self._check_order(t, "GNSS")
+        h = np.asarray(height_m, float)
+        if self.ff is None:
+            self._pend_g.append((t, h, None if quality is None else np.asarray(quality),
+                                 None if sigma_m is None else np.asarray(sigma_m, float)))
+            return
+        var = self.cfg.noise.variance_m2(quality, sigma_m, len(t))
+        late = t <= self._last_a_t
+        self.late_epochs += int(late.sum())
+        self._g_t = np.concatenate([self._g_t, t[~late]])
+        self._g_h = np.concatenate([self._g_h, h[~late]])
+        self._g_var = np.concatenate([self._g_var, var[~late]])
+
+    # -- start-up ----------------------------------------------------------------
+    def _try_start(self):
+        empty = FusedSeries.concat([])
+        ta = np.concatenate(self._pend_a_t) if self._pend_a_t else np.empty(0)
+        if len(ta) < 2 or ta[-1] - ta[0] < self.cfg.init_window_s or not self._pend_g:
+            return empty, empty
+        g = [np.concatenate([p[i] for p in self._pend_g]) if all(p[i] is not None for p in self._pend_g)
+             else None for i in range(4)]
+        tg, hg = g[0], g[1]
+        var_all = self.cfg.noise.variance_m2(g[2], g[3], len(tg))
+        if not np.isfinite(var_all).any():
+            return empty, empty
+        aa = np.concatenate(self._pend_a_v)
+        _, init, self.stats = prepare(ta, aa, tg, hg, g[2], g[3], self.cfg)
+        self.gravity_mps2 = init.gravity_mps2
+        raw = aa - init.gravity_mps2
+        self.ff = ForwardFilter(init, ta[0], raw[0], self.cfg, NodeStore(4096))
+        self._next_boundary = ta[0] + self.cfg.lag_s + self.cfg.block_s
+        keep = tg >= ta[0]
+        self._g_t, self._g_h, self._g_var = tg[keep], hg[keep], var_all[keep]
+        self._last_a_t = ta[0]
+        self._last_a_raw = raw[0]
+        self._pend_a_t = self._pend_a_v = self._pend_g = []
+        # the first sample is the filter's starting node
+        c0, s0 = self._advance_nodes(Nodes(ta[:1], np.zeros(1, np.int8), np.zeros(1), raw[:1],
+                                           np.zeros(1), np.zeros(1)))
+        c1, s1 = self._advance(ta[1:], raw[1:])
+        return FusedSeries.concat([c0, c1]), FusedSeries.concat([s0, s1])
+
+    # -- running -----------------------------------------------------------------
+    def _advance(self, t: np.ndarray, raw: np.ndarray):
+        if len(t) == 0:
+            return FusedSeries.concat([]), FusedSeries.concat([])
+        take = self._g_t <= t[-1]
+        tg, hg, vg = self._g_t[take], self._g_h[take], self._g_var[take]
+        self._g_t, self._g_h, self._g_var = self._g_t[~take], self._g_h[~take], self._g_var[~take]
+        ta = np.concatenate([[self._last_a_t], t])
+        ra = np.concatenate([[self._last_a_raw], raw])
+        nodes, _ = build_nodes(ta, ra, tg, hg, vg, self.stats, self.cfg.gap_factor)
+        # node 0 is the previous sample, already processed
+        nodes = Nodes(*(getattr(nodes, f)[1:] for f in ("t", "kind", "val", "raw", "r", "qa")))
+        self._last_a_t = float(t[-1])
+        self._last_a_raw = float(raw[-1])
+        return self._advance_nodes(nodes)
+
+    def _advance_nodes(self, nodes: Nodes):
+        causal, smoothed = [], []
+        i = 0
+        n = len(nodes)
+        while i < n:
+            j = int(np.searchsorted(nodes.t, self._next_boundary, side="left"))
+            j = max(j, i)
+            if j > i:
+                causal.append(self._forward(nodes, i, min(j, n)))
+            if j >= n:
+                break
+            smoothed.append(self._emit(self._next_boundary - self.cfg.lag_s))
+            self._next_boundary += self.cfg.block_s
+            i = j
+        return FusedSeries.concat(causal), FusedSeries.concat(smoothed)
+
+    def _forward(self, nodes: Nodes, i: int, j: int) -> FusedSeries:
+        sl = slice(i, j)
+        a, b = self.ff.run(nodes.t[sl], nodes.kind[sl], nodes.val[sl], nodes.raw[sl], nodes.r[sl], nodes.qa[sl])
+        st = self.ff.store
+        acc = np.nonzero(st.kind[a:b] == 0)[0] + a
+        return FusedSeries.from_states(st.t[acc], st.x[acc], st.P[acc])
+
+    def _emit(self, t_upto: float) -> FusedSeries:
+        """Smooth and publish (then forget) every node older than ``t_upto``."""
+        st = self.ff.store
+        k_out = int(np.searchsorted(st.t[: st.n], t_upto, side="left")) - 1
+        if k_out < 0:
+            return FusedSeries.concat([])
+        s_x, s_P = smooth_span(st, st.n - 1, 0, k_out)
+        acc = np.nonzero(st.kind[: k_out + 1] == 0)[0]
+        out = FusedSeries.from_states(st.t[acc], s_x[acc], s_P[acc])
+        self._innov.append(innovations_of(st, k_out + 1))
+        st.drop(k_out + 1)
+        return out
+
+    def flush(self) -> FusedSeries:
+        """At the end of the data: smooth and publish everything still held."""
+        if self.ff is None:
+            return FusedSeries.concat([])
+        return self._emit(np.inf)
+
+    # -- reporting -----------------------------------------------------------------
+    @property
+    def counters(self) -> dict:
+        c = dict(self.ff.counters) if self.ff else {}
+        c["late_epochs"] = self.late_epochs
+        return c
+
+    def innovations(self) -> Innovations:
+        parts = self._innov + ([innovations_of(self.ff.store)] if self.ff else [])
+        if not parts:
+            e = np.empty(0)
+            return Innovations(e, e, e, np.empty(0, np.int8))
+        return Innovations(*(np.concatenate([getattr(p, f) for p in parts])
+                             for f in ("time_s", "y_m", "S_m2", "code")))
+
+    @property
+    def state(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The newest causal nominal state and covariance (copies), or None before start."""
+        if self.ff is None:
+            return None
+        return self.ff.x.copy(), self.ff.P.copy()
+
+
+def fuse_online(t_accel_s, accel_mps2, t_gnss_s, height_m, quality=None, sigma_m=None,
+                cfg: FusionConfig | None = None, chunk_s: float = 0.1):
+    """The appliance's live stream over whole arrays: fed in chunks of ``chunk_s``.
+
+    Returns (smoothed live stream, causal stream, innovations, counters, gravity_mps2).
+    """
+    fz = OnlineFuser(cfg)
+    ta = np.asarray(t_accel_s, float)
+    aa = np.asarray(accel_mps2, float)
+    tg = np.asarray(t_gnss_s, float)
+    hg = np.asarray(height_m, float)
+    qg = None if quality is None else np.asarray(quality)
+    sg = None if sigma_m is None else np.asarray(sigma_m, float)
+    edges = np.arange(ta[0], ta[-1] + chunk_s, chunk_s)
+    ia = np.searchsorted(ta, edges, side="right")
+    ig = np.searchsorted(tg, edges, side="right")
+    causal, smooth = [], []
+    pa = pg = 0
+    for ka, kg in zip(ia, ig):
+        # GNSS epochs of the chunk first: the merge delivers them by their epoch
+        if kg > pg:
+            fz.push_gnss(tg[pg:kg], hg[pg:kg], None if qg is None else qg[pg:kg],
+                         None if sg is None else sg[pg:kg])
+        if ka > pa:
+            c, s = fz.push_accel(ta[pa:ka], aa[pa:ka])
+            causal.append(c)
+            smooth.append(s)
+        pa, pg = ka, kg
+    smooth.append(fz.flush())
+    if fz.ff is None:
+        raise FusionError("the data never filled the initialisation window "
+                          f"({fz.cfg.init_window_s:g} s of accelerometer data with a usable GNSS epoch)")
+    return (FusedSeries.concat(smooth), FusedSeries.concat(causal), fz.innovations(), fz.counters,
+            fz.gravity_mps2)

@@ -1,0 +1,125 @@
+"""The forward pass as a resumable object and the stored nodes the smoothers read.
+
+A *node* is an accelerometer sample or a GNSS epoch, in time order. The
+forward pass propagates from node to node and updates at GNSS epochs; it
+stores, per node, what the backward (Bryson-Frazier) pass needs.
+Not thread-safe: one owner feeds it.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from . import ekf
+from .config import FusionConfig
+from .initial import InitialState
+from .model import N_STATES
+
+
+def pack_params(cfg: FusionConfig, b_anchor: float, f_anchor: float = 0.0) -> np.ndarray:
+    s = cfg.sensor
+    prm = np.empty(ekf.N_PRM)
+    prm[ekf.PRM_QV] = s.vrw_mps_sqrt_s ** 2
+    prm[ekf.PRM_SB] = s.sigma_bias_mps2
+    prm[ekf.PRM_TB] = s.tau_bias_s
+    prm[ekf.PRM_SF] = s.sigma_scale
+    prm[ekf.PRM_TF] = s.tau_scale_s
+    prm[ekf.PRM_QL] = s.lever_rw_m_sqrt_s ** 2
+    prm[ekf.PRM_BA] = b_anchor
+    prm[ekf.PRM_FA] = f_anchor
+    prm[ekf.PRM_GATE] = cfg.gate_chi2
+    prm[ekf.PRM_MAXGATED] = cfg.max_gated_s
+    return prm
+
+
+class NodeStore:
+    """Growable per-node arrays of a forward pass (drop the oldest with ``drop``)."""
+
+    FIELDS = {"t": (), "kind": (), "x": (N_STATES,), "P": (N_STATES, N_STATES), "upd": (),
+              "y": (), "S": (), "K": (N_STATES,), "phi": (ekf.N_PHI,)}
+    DTYPES = {"kind": np.int8, "upd": np.int8}
+
+    def __init__(self, capacity: int = 1024):
+        self.n = 0
+        self._alloc(max(int(capacity), 16))
+
+    def _alloc(self, cap: int) -> None:
+        old = {k: getattr(self, k) for k in self.FIELDS} if self.n else {}
+        for k, shape in self.FIELDS.items():
+            arr = np.zeros((cap,) + shape, dtype=self.DTYPES.get(k, np.float64))
+            if k in old:
+                arr[: self.n] = old[k][: self.n]
+            setattr(self, k, arr)
+        self.capacity = cap
+
+    def reserve(self, m: int) -> int:
+        """Make room for ``m`` more nodes; returns the index of the first."""
+        if self.n + m > self.capacity:
+            self._alloc(max(2 * self.capacity, self.n + m))
+        return self.n
+
+    def drop(self, m: int) -> None:
+        """Forget the oldest ``m`` nodes."""
+        if m <= 0:
+            return
+        keep = self.n - m
+        for k in self.FIELDS:
+            arr = getattr(self, k)
+            arr[:keep] = arr[m: self.n]
+        self.n = keep
+
+
+class ForwardFilter:
+    """The causal closed-loop EKF, fed time-ordered nodes in any chunking."""
+
+    def __init__(self, init: InitialState, t0_s: float, raw0_mps2: float, cfg: FusionConfig,
+                 store: NodeStore | None = None):
+        self.cfg = cfg
+        self.gravity_mps2 = init.gravity_mps2
+        self.x = init.x0.astype(float).copy()
+        self.P = init.P0.astype(float).copy()
+        self.carry = np.zeros(ekf.N_CARRY)
+        self.carry[ekf.C_T] = t0_s
+        self.carry[ekf.C_RAW] = raw0_mps2
+        self.carry[ekf.C_GATED_SINCE] = np.nan
+        self.prm = pack_params(cfg, b_anchor=float(init.x0[2]))
+        self.store = store if store is not None else NodeStore()
+
+    def run(self, t_s, kind, val, raw, r, qa) -> tuple[int, int]:
+        """Process nodes; returns the [start, stop) indices they got in the store."""
+        m = len(t_s)
+        st = self.store
+        i0 = st.reserve(m)
+        sl = slice(i0, i0 + m)
+        st.t[sl] = t_s
+        st.kind[sl] = kind
+        if m:
+            ekf.forward(np.ascontiguousarray(t_s, dtype=np.float64),
+                        np.ascontiguousarray(kind, dtype=np.int8),
+                        np.ascontiguousarray(val, dtype=np.float64),
+                        np.ascontiguousarray(raw, dtype=np.float64),
+                        np.ascontiguousarray(r, dtype=np.float64),
+                        np.ascontiguousarray(qa, dtype=np.float64),
+                        self.x, self.P, self.carry, self.prm,
+                        st.x[sl], st.P[sl], st.upd[sl], st.y[sl], st.S[sl], st.K[sl], st.phi[sl])
+        st.n = i0 + m
+        return i0, i0 + m
+
+    @property
+    def counters(self) -> dict:
+        c = self.carry
+        return {"updates": int(c[ekf.C_NUPD]), "gated_epochs": int(c[ekf.C_NGATED]),
+                "rejected_epochs": int(c[ekf.C_NREJ]), "resyncs": int(c[ekf.C_NRESYNC])}
+
+
+def smooth_span(store: NodeStore, k_hi: int, k_lo: int, k_out: int,
+                lam: np.ndarray | None = None, Lam: np.ndarray | None = None):
+    """Backward pass over nodes k_hi..k_lo; smoothed state/covariance for k_lo..k_out."""
+    lam = np.zeros(N_STATES) if lam is None else lam
+    Lam = np.zeros((N_STATES, N_STATES)) if Lam is None else Lam
+    n_out = max(0, k_out - k_lo + 1)
+    s_x = np.empty((n_out, N_STATES))
+    s_P = np.empty((n_out, N_STATES, N_STATES))
+    if k_hi >= k_lo:
+        ekf.backward(store.x, store.P, store.upd, store.y, store.S, store.K, store.phi,
+                     lam, Lam, k_hi, k_lo, k_out, s_x, s_P)
+    return s_x, s_P

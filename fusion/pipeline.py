@@ -1,0 +1,80 @@
+"""One call from two streams to the fused series, its split and its modes:
+what ``midspan fuse`` and the benchmark run."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .batch import fuse_offline
+from .config import FusionConfig
+from .multipath import split_long_period
+from .online import fuse_online
+from .series import FusedSeries, Innovations
+from .spectrum import Mode, find_modes, resample_uniform
+
+
+@dataclass
+class PipelineResult:
+    series: FusedSeries  # the requested stream (offline smoothed, or the live stream)
+    causal: FusedSeries
+    long_period_m: np.ndarray
+    dynamic_m: np.ndarray
+    modes: dict[str, list[Mode]]  # "gnss", "accel", "fused"
+    innovations: Innovations
+    counters: dict
+    gravity_mps2: float
+
+    def report(self) -> dict:
+        s = self.series
+        inn = self.innovations.summary()
+        return {
+            "frequencies_hz": {k: sorted(round(m.freq_hz, 4) for m in v) for k, v in self.modes.items()},
+            "modes": {k: [{"freq_hz": m.freq_hz, "amplitude": m.amplitude, "snr_db": m.snr_db} for m in v]
+                      for k, v in self.modes.items()},
+            "bias_mps2": float(np.median(s.bias_mps2)),
+            "scale_ppm": float(np.median(s.scale) * 1e6),
+            "gravity_mps2": self.gravity_mps2,
+            "gated_epochs": int(self.counters.get("gated_epochs", 0)),
+            "rejected_epochs": int(self.counters.get("rejected_epochs", 0)),
+            "resyncs": int(self.counters.get("resyncs", 0)),
+            "late_epochs": int(self.counters.get("late_epochs", 0)),
+            "innovations": inn,
+            "predicted_rms_m": float(np.sqrt(np.mean(s.sigma_m ** 2))) if len(s) else None,
+            "samples": int(len(s)),
+        }
+
+
+def accel_modes(t_s, accel_mps2, gravity_mps2, cfg) -> list[Mode]:
+    a, fs = resample_uniform(t_s, np.asarray(accel_mps2) - gravity_mps2)
+    return find_modes(a, fs, fmin_hz=cfg.multipath_cutoff_hz)
+
+
+def gnss_modes(t_s, height_m, var_m2, cfg) -> list[Mode]:
+    ok = np.isfinite(var_m2)
+    if ok.sum() < 16:
+        return []
+    h, fs = resample_uniform(np.asarray(t_s)[ok], np.asarray(height_m)[ok])
+    return find_modes(h, fs, fmin_hz=cfg.multipath_cutoff_hz)
+
+
+def run(t_accel_s, accel_mps2, t_gnss_s, height_m, quality=None, sigma_m=None,
+        mode: str = "offline", cfg: FusionConfig | None = None) -> PipelineResult:
+    cfg = cfg or FusionConfig()
+    if mode == "offline":
+        r = fuse_offline(t_accel_s, accel_mps2, t_gnss_s, height_m, quality, sigma_m, cfg)
+        series, causal, inn, counters, g = r.series, r.causal, r.innovations, r.counters, r.gravity_mps2
+    elif mode == "online":
+        series, causal, inn, counters, g = fuse_online(t_accel_s, accel_mps2, t_gnss_s, height_m,
+                                                       quality, sigma_m, cfg)
+    else:
+        raise ValueError(f"mode must be 'offline' or 'online', not {mode!r}")
+    fs = 1.0 / float(np.median(np.diff(series.time_s)))
+    long, dyn = split_long_period(series.height_m, fs, cfg.multipath_cutoff_hz)
+    var = cfg.noise.variance_m2(quality, sigma_m, len(t_gnss_s))
+    modes = {
+        "gnss": gnss_modes(t_gnss_s, height_m, var, cfg),
+        "accel": accel_modes(t_accel_s, accel_mps2, g, cfg),
+        "fused": find_modes(dyn, fs, fmin_hz=cfg.multipath_cutoff_hz),
+    }
+    return PipelineResult(series, causal, long, dyn, modes, inn, counters, g)

@@ -1,0 +1,79 @@
+"""The fused series and the fusion's report, as plain values."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .model import DB, DF, DL, DP, DV
+
+
+@dataclass
+class FusedSeries:
+    """Fused estimates at accelerometer epochs (time in the input's timebase, s)."""
+
+    time_s: np.ndarray
+    height_m: np.ndarray  # antenna height p + L, same datum as the GNSS input
+    vel_mps: np.ndarray
+    bias_mps2: np.ndarray
+    scale: np.ndarray  # scale-factor error, dimensionless
+    lever_m: np.ndarray
+    sigma_m: np.ndarray  # 1-sigma of height_m
+
+    @classmethod
+    def from_states(cls, t: np.ndarray, x: np.ndarray, P: np.ndarray) -> "FusedSeries":
+        var = P[:, DP, DP] + 2.0 * P[:, DP, DL] + P[:, DL, DL]
+        return cls(np.asarray(t, float), x[:, DP] + x[:, DL], x[:, DV].copy(), x[:, DB].copy(),
+                   x[:, DF].copy(), x[:, DL].copy(), np.sqrt(np.maximum(var, 0.0)))
+
+    def __len__(self) -> int:
+        return len(self.time_s)
+
+    @classmethod
+    def concat(cls, parts: list["FusedSeries"]) -> "FusedSeries":
+        if not parts:
+            e = np.empty(0)
+            return cls(e, e, e, e, e, e, e)
+        return cls(*(np.concatenate([getattr(p, f) for p in parts]) for f in
+                     ("time_s", "height_m", "vel_mps", "bias_mps2", "scale", "lever_m", "sigma_m")))
+
+
+@dataclass
+class Innovations:
+    """Per GNSS epoch: time, innovation y (m), its variance S (m^2), node code."""
+
+    time_s: np.ndarray
+    y_m: np.ndarray
+    S_m2: np.ndarray
+    code: np.ndarray  # fusion.ekf NODE_UPDATE / NODE_GATED / NODE_REJECTED
+
+    @property
+    def normalised(self) -> np.ndarray:
+        ok = self.S_m2 > 0
+        out = np.full(len(self.y_m), np.nan)
+        out[ok] = self.y_m[ok] / np.sqrt(self.S_m2[ok])
+        return out
+
+    def summary(self) -> dict:
+        from .ekf import NODE_GATED, NODE_REJECTED, NODE_UPDATE
+
+        used = self.code == NODE_UPDATE
+        nu = self.normalised[used]
+        return {
+            "epochs": int(len(self.code)),
+            "used_epochs": int(used.sum()),
+            "gated_epochs": int((self.code == NODE_GATED).sum()),
+            "rejected_epochs": int((self.code == NODE_REJECTED).sum()),
+            "nis_mean": float(np.mean(nu * nu)) if len(nu) else None,
+            "normalised_innovation_rms": float(np.sqrt(np.mean(nu * nu))) if len(nu) else None,
+            "innovation_rms_m": float(np.sqrt(np.mean(self.y_m[used] ** 2))) if used.any() else None,
+        }
+
+
+@dataclass
+class FusionResult:
+    series: FusedSeries
+    causal: FusedSeries
+    innovations: Innovations
+    gravity_mps2: float
+    counters: dict = field(default_factory=dict)

@@ -1,0 +1,130 @@
+"""Vibration modes from a moving-window spectrum.
+
+The spectrum is Welch's average of Blackman-Harris windowed FFTs (window
+side lobes at -92 dB, so a strong mode casts no false peaks). A mode is a
+local maximum that stands above the *local* noise floor - a running median
+of the spectrum around it, corrected for the median's bias - by more than
+the false-alarm threshold of an averaged periodogram (chi-square with 2K
+degrees of freedom for K windows) and at least ``min_snr_db``. Detection is
+therefore independent of the largest peak, so a small high-frequency mode
+is found next to a large low one.
+
+A short burst (rectangular edges inside a window) has sinc side lobes
+around its frequency: a candidate that lies under the sinc envelope of a
+stronger neighbour, drawn from that neighbour's measured half-power width,
+is taken as leakage, not a mode. Frequencies are refined by Gaussian
+(log-parabolic) interpolation of the peak.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage, signal, stats
+
+from .errors import FusionError
+
+
+@dataclass(frozen=True)
+class Mode:
+    freq_hz: float
+    amplitude: float  # amplitude of the equivalent sinusoid, in the series' unit
+    snr_db: float  # peak over the local floor
+
+
+@dataclass(frozen=True)
+class Spectrum:
+    freq_hz: np.ndarray
+    psd: np.ndarray  # one-sided power spectral density, unit^2/Hz
+    n_windows: int
+    window_s: float
+
+
+def welch_spectrum(x: np.ndarray, fs_hz: float, window_s: float | None = None) -> Spectrum:
+    x = np.asarray(x, dtype=float)
+    duration = len(x) / fs_hz
+    if window_s is None:
+        window_s = min(60.0, duration / 2.5)
+    nper = int(round(window_s * fs_hz))
+    if nper < 16 or len(x) < 16:
+        raise FusionError(f"series too short for a spectrum ({len(x)} samples at {fs_hz:g} Hz)")
+    nper = min(nper, len(x))
+    f, p = signal.welch(x, fs=fs_hz, window="blackmanharris", nperseg=nper, noverlap=nper // 2,
+                        detrend="linear", scaling="density")
+    k = max(1, 1 + (len(x) - nper) // (nper - nper // 2))
+    return Spectrum(f, p, k, nper / fs_hz)
+
+
+def _interp_peak(f: np.ndarray, p: np.ndarray, i: int) -> float:
+    if 0 < i < len(p) - 1 and min(p[i - 1], p[i], p[i + 1]) > 0:
+        a, b, c = np.log(p[i - 1]), np.log(p[i]), np.log(p[i + 1])
+        den = a - 2 * b + c
+        d = 0.5 * (a - c) / den if den < 0 else 0.0
+        return float(f[i] + np.clip(d, -0.5, 0.5) * (f[1] - f[0]))
+    return float(f[i])
+
+
+def _half_width_hz(f: np.ndarray, p: np.ndarray, i: int) -> float:
+    half = 0.5 * p[i]
+    lo = i
+    while lo > 0 and p[lo] > half:
+        lo -= 1
+    hi = i
+    while hi < len(p) - 1 and p[hi] > half:
+        hi += 1
+    return max(0.5 * (f[hi] - f[lo]), f[1] - f[0]) * 0.5
+
+
+def find_modes(x: np.ndarray, fs_hz: float, *, fmin_hz: float = 0.2, fmax_hz: float | None = None,
+               window_s: float | None = None, min_snr_db: float = 10.0, p_false: float = 0.01,
+               floor_width_hz: float = 1.0, max_modes: int = 12,
+               spectrum: Spectrum | None = None) -> list[Mode]:
+    """Modes of a uniformly sampled series, sorted by frequency."""
+    sp = spectrum or welch_spectrum(x, fs_hz, window_s)
+    f, p = sp.freq_hz, sp.psd
+    df = f[1] - f[0]
+    fmax_hz = 0.45 * fs_hz if fmax_hz is None else min(fmax_hz, 0.5 * fs_hz)
+    width = max(9, int(round(floor_width_hz / df)) | 1)
+    dof = 2 * sp.n_windows
+    # median of chi2_dof/dof is below its mean: scale the running median back up
+    floor = ndimage.median_filter(p, size=width, mode="nearest") / (stats.chi2.median(dof) / dof)
+    band = (f >= fmin_hz) & (f <= fmax_hz)
+    n_bins = max(int(band.sum()), 1)
+    thr = max(10 ** (min_snr_db / 10), stats.chi2.ppf(1 - p_false / n_bins, dof) / dof)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(floor > 0, p / floor, 0.0)
+    cand = [i for i in range(1, len(p) - 1)
+            if band[i] and p[i] >= p[i - 1] and p[i] > p[i + 1] and ratio[i] > thr]
+    cand.sort(key=lambda i: -p[i])
+    kept: list[int] = []
+    for i in cand:
+        leak = False
+        for j in kept:
+            w = _half_width_hz(f, p, j)
+            u = abs(f[i] - f[j]) / w
+            # rectangular-burst side-lobe envelope 0.516/u^2 (first lobe -13 dB at u=3.2), +3 dB margin
+            if u < 2.0 or p[i] < p[j] * 2.0 * 0.516 / (u * u):
+                leak = True
+                break
+        if not leak:
+            kept.append(i)
+        if len(kept) >= max_modes:
+            break
+    modes = []
+    for i in kept:
+        fc = _interp_peak(f, p, i)
+        w = max(2, int(round(_half_width_hz(f, p, i) / df)) * 2)
+        sl = slice(max(0, i - w), min(len(p), i + w + 1))
+        power = float(np.sum(np.maximum(p[sl] - floor[sl], 0.0)) * df)
+        modes.append(Mode(fc, float(np.sqrt(2.0 * power)), float(10 * np.log10(ratio[i]))))
+    return sorted(modes, key=lambda m: m.freq_hz)
+
+
+def resample_uniform(t_s: np.ndarray, x: np.ndarray, rate_hz: float | None = None) -> tuple[np.ndarray, float]:
+    """Linear interpolation of an irregular series onto its median rate."""
+    t_s = np.asarray(t_s, float)
+    if rate_hz is None:
+        rate_hz = 1.0 / float(np.median(np.diff(t_s)))
+    n = int(np.floor((t_s[-1] - t_s[0]) * rate_hz)) + 1
+    tu = t_s[0] + np.arange(n) / rate_hz
+    return np.interp(tu, t_s, x), rate_hz
