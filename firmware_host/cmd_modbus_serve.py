@@ -31,7 +31,7 @@ class SyntheticSource:
     increasing ``k``. Not thread-safe (one producer).
     """
 
-    def __init__(self, rate_hz: float = 100.0, mode_freq_hz: float = 2.1, amp_m: float = 0.012,
+    def __init__(self, rate_hz: float = 100.0, mode_freq_hz: float = 2.04, amp_m: float = 0.012,
                  window_s: float = 10.0, t0_gps_ns: int | None = None,
                  evaluator: AlarmEvaluator | None = None) -> None:
         self.rate_hz = rate_hz
@@ -115,3 +115,16 @@ def add_parser(subparsers) -> None:
     p.add_argument("--rate-hz", type=float, default=10.0, help="snapshot rate (default 10)")
     p.add_argument("--duration-s", type=float, help="stop after this many seconds")
     p.set_defaults(func=run)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run this command alone (``python -m firmware_host.cmd_modbus_serve``), without the other subcommands."""
+    parser = argparse.ArgumentParser(prog="midspan")
+    sub = parser.add_subparsers(dest="command", required=True)
+    add_parser(sub)
+    args = parser.parse_args(["modbus-serve", *(argv if argv is not None else __import__("sys").argv[1:])])
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

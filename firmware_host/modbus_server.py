@@ -361,8 +361,10 @@ class ModbusExport:
                 self._servers.append(rtu)
                 try:
                     await rtu.serve_forever(background=True)
-                except RuntimeError as exc:
-                    raise ModbusError(f"modbus rtu: cannot open {self.config.rtu.port} ({exc})") from None
+                except Exception as exc:  # pyserial raises SerialException, termios.error, ValueError
+                    c = self.config.rtu
+                    raise ModbusError(f"modbus rtu: cannot open {c.port} at {c.baudrate} baud, parity {c.parity}, "
+                                      f"{c.stopbits} stop bit(s): {exc}") from None
         except BaseException:
             await self.stop_async()
             raise
