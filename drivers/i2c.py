@@ -1,0 +1,170 @@
+"""The few I2C operations the accelerometer drivers need, with bounded retry.
+
+The bus is anything with smbus2's methods (:class:`I2CBus`): the real
+``smbus2.SMBus`` (opened by :func:`open_bus`, the only place that opens a
+Linux ``/dev/i2c-N``) or :class:`drivers.sim.i2c_bus.SimI2CBus`. Messages for
+combined transactions are ``smbus2.i2c_msg`` structures: a plain ctypes
+record, so building them needs no hardware.
+
+:class:`I2CDevice` is one address on a bus. It retries the errors a Linux
+I2C adapter reports for a transient fault (EREMOTEIO: no acknowledge or an
+aborted transfer; ETIMEDOUT: clock stretching or a stuck bus; EIO) a bounded
+number of times and counts each retry. ENXIO/ENODEV (no device answers on
+adapters that say so) are not retried. Whatever gives up raises a
+:class:`~drivers.errors.DriverError` that names the bus, the address and the
+operation.
+"""
+from __future__ import annotations
+
+import errno
+import os
+import time
+from dataclasses import dataclass
+from typing import Callable, Protocol, Sequence
+
+from smbus2 import i2c_msg
+
+from .errors import DeviceIOError, DeviceNotFound
+
+TRANSIENT_ERRNOS = frozenset({errno.EREMOTEIO, errno.ETIMEDOUT, errno.EIO})
+ABSENT_ERRNOS = frozenset({errno.ENXIO, errno.ENODEV})
+# The kernel's I2C_RDWR_IOCTL_MAX_MSGS: more messages in one ioctl give EINVAL.
+I2C_RDWR_MAX_MSGS = 42
+
+
+class I2CBus(Protocol):
+    """The smbus2.SMBus methods the drivers call (same names and arguments)."""
+
+    def read_byte_data(self, i2c_addr: int, register: int) -> int: ...
+    def write_byte_data(self, i2c_addr: int, register: int, value: int) -> None: ...
+    def read_i2c_block_data(self, i2c_addr: int, register: int, length: int) -> list[int]: ...
+    def i2c_rdwr(self, *i2c_msgs: i2c_msg) -> None: ...
+    def close(self) -> None: ...
+
+
+def open_bus(bus: int):
+    """Open ``/dev/i2c-<bus>`` with smbus2 (the real backend)."""
+    import smbus2  # only the real backend touches the kernel device
+
+    try:
+        return smbus2.SMBus(int(bus))
+    except FileNotFoundError as e:
+        raise DeviceNotFound(f"/dev/i2c-{bus} does not exist: enable I2C (raspi-config, "
+                             f"dtparam=i2c_arm=on) or pick another bus") from e
+    except PermissionError as e:
+        raise DeviceNotFound(f"/dev/i2c-{bus}: permission denied; add the user to group i2c") from e
+
+
+def bus_name_of(bus, default: str = "i2c") -> str:
+    """A name for messages: the sim bus's ``name``, or ``/dev/i2c-N`` for smbus2."""
+    name = getattr(bus, "name", None)
+    if isinstance(name, str) and name:
+        return name
+    num = getattr(bus, "_bus_number", None) or getattr(bus, "bus_number", None)
+    return f"/dev/i2c-{num}" if num is not None else default
+
+
+def errno_name(code: int | None) -> str:
+    if code is None:
+        return "no errno"
+    return f"{errno.errorcode.get(code, str(code))} ({os.strerror(code)})"
+
+
+@dataclass
+class I2CCounters:
+    transfers: int = 0  # transactions that succeeded
+    retries: int = 0  # attempts repeated after a transient error
+    io_errors: int = 0  # operations given up (raised)
+
+
+class I2CDevice:
+    """One device address on a bus, with bounded retry. Not thread-safe.
+
+    ``max_attempts`` bounds the tries of one operation (1 = no retry);
+    ``retry_delay_s`` is slept between tries with the injected ``sleep`` (the
+    sim bus's sleep advances its own time instead of the wall clock).
+    """
+
+    def __init__(self, bus: I2CBus, address: int, *, bus_name: str | None = None,
+                 max_attempts: int = 3, retry_delay_s: float = 200e-6,
+                 sleep: Callable[[float], None] | None = None):
+        if not 0x03 <= int(address) <= 0x77:
+            raise ValueError(f"I2C address 0x{int(address):02x} is outside 0x03-0x77")
+        if int(max_attempts) < 1:
+            raise ValueError("max_attempts must be at least 1")
+        self.bus = bus
+        self.address = int(address)
+        self.bus_name = bus_name or bus_name_of(bus)
+        self.max_attempts = int(max_attempts)
+        self.retry_delay_s = float(retry_delay_s)
+        self.sleep = sleep or time.sleep
+        self.counters = I2CCounters()
+
+    @property
+    def where(self) -> str:
+        return f"{self.bus_name} address 0x{self.address:02x}"
+
+    # -- operations ---------------------------------------------------------
+    def read_reg(self, register: int) -> int:
+        return self.read_many(((register, 1),))[0][0]
+
+    def read_regs(self, register: int, length: int) -> bytes:
+        """``length`` bytes from ``register`` in one combined transaction (no 32-byte limit)."""
+        return self.read_many(((register, length),))[0]
+
+    def read_many(self, reads: Sequence[tuple[int, int]]) -> list[bytes]:
+        """Several (register, length) reads in ONE ``i2c_rdwr``: write the
+        register pointer, repeated start, read; at most 21 pairs."""
+        if not reads:
+            return []
+        if 2 * len(reads) > I2C_RDWR_MAX_MSGS:
+            raise ValueError(f"{len(reads)} reads need {2 * len(reads)} messages; "
+                             f"one i2c_rdwr takes at most {I2C_RDWR_MAX_MSGS}")
+        for reg, n in reads:
+            if not 0 <= reg <= 0xFF or not 1 <= n <= 0xFFFF:
+                raise ValueError(f"bad read of {n} bytes at register 0x{reg:02x}")
+
+        def op():
+            msgs = []
+            for reg, n in reads:
+                msgs.append(i2c_msg.write(self.address, (reg,)))
+                msgs.append(i2c_msg.read(self.address, n))
+            self.bus.i2c_rdwr(*msgs)
+            return [bytes(m) for m in msgs[1::2]]
+
+        what = "reading register 0x%02x (%d bytes)" % reads[0] if len(reads) == 1 else \
+            f"reading {len(reads)} register blocks from 0x{reads[0][0]:02x}"
+        return self._retry(what, op)
+
+    def write_reg(self, register: int, value: int) -> None:
+        if not 0 <= register <= 0xFF or not 0 <= value <= 0xFF:
+            raise ValueError(f"bad write of {value!r} to register {register!r}")
+        self._retry(f"writing 0x{value:02x} to register 0x{register:02x}",
+                    lambda: self.bus.write_byte_data(self.address, register, value))
+
+    # -- the retry shell ------------------------------------------------------
+    def _retry(self, what: str, op):
+        last: OSError | None = None
+        for attempt in range(1, self.max_attempts + 1):
+            try:
+                out = op()
+            except OSError as e:
+                last = e
+                if e.errno in ABSENT_ERRNOS:
+                    self.counters.io_errors += 1
+                    raise DeviceNotFound(f"{self.where}: no device answers ({errno_name(e.errno)}) "
+                                         f"while {what}") from e
+                if e.errno in TRANSIENT_ERRNOS and attempt < self.max_attempts:
+                    self.counters.retries += 1
+                    self.sleep(self.retry_delay_s)
+                    continue
+                self.counters.io_errors += 1
+                hint = ""
+                if e.errno == errno.EREMOTEIO:
+                    hint = ("; EREMOTEIO is also what the Raspberry Pi reports when nothing "
+                            "acknowledges the address: check wiring, power and the address pin")
+                raise DeviceIOError(f"{self.where}: {what} failed after {attempt} attempt(s), "
+                                    f"last error {errno_name(e.errno)}{hint}") from e
+            self.counters.transfers += 1
+            return out
+        raise AssertionError(last)  # unreachable: the loop returns or raises

@@ -1,0 +1,620 @@
+"""Register-level twins of the ADXL355 and ADXL345, for :class:`SimI2CBus`.
+
+Each twin has the part's registers (the tables of :mod:`drivers.accel.regmap`),
+its power-on reset, standby and measurement, range and output data rate, and
+a FIFO that fills at the sensor's *own* rate: the nominal ODR times
+``1 + odr_error`` (the part's oscillator; a few % by default, drawn from the
+twin's random stream), driven by the world's GPS time. The FIFO overruns when
+nobody drains it (oldest entries lost, the status bit latched), and the
+samples are the world's true specific force (``World.specific_force_mps2``:
+gravity, tilt, the deck's motion) through the sensor profile
+(:mod:`drivers.sim.profiles`): per-axis bias and scale factor as first-order
+Gauss-Markov processes, white noise at the profile's density, then
+quantisation and clipping at the range.
+
+The model is lazy: a twin brings itself up to date when the bus touches it,
+at the moment the transaction reaches it (the bus's time, GPS ns).
+
+Sample clock. Leaving standby (or changing the rate while measuring) starts
+a *run*; sample ``k = 1, 2, ...`` of a run is taken at
+``start + round(k * 1e9 / (odr * (1 + odr_error)))`` GPS ns. The true times
+are public: :meth:`SimAccel.sample_times_gps_ns` (every conversion in an
+interval, including ones the host never reads), :meth:`SimADXL355.drdy_edge_times_gps_ns`
+(the rising edges on DRDY / INT1 / INT2) and :meth:`SimAccel.take_delivered`
+(the true time and force of each sample the host received in full, in order).
+
+Fault switches on the world (``params["address"]`` optional):
+``"accel_stuck"`` (conversions stop reaching the output: no FIFO entries, no
+DRDY edges, registers still answer) and ``"accel_unplug"`` (see
+:mod:`drivers.sim.i2c_bus`: no acknowledge; at the window's end the part
+powers up in its reset state, in standby).
+
+Not modelled (stated so nobody relies on it): the digital low-pass filter and
+its group delay (samples are the force at the sample instant), OFFSET trims,
+activity detection, self-test, external sync/clock (SYNC is stored only),
+the ADXL345's left-justify bit, tap/free-fall and trigger mode (treated as
+stream).
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from drivers.accel import regmap as rm
+from .i2c_bus import faults_at
+from .profiles import ADXL345 as ADXL345_PROFILE
+from .profiles import ADXL355 as ADXL355_PROFILE
+from .profiles import G0_MPS2, AccelProfile
+from .world import World
+
+
+@dataclass
+class _Run:
+    """One uninterrupted stretch of the sample clock."""
+
+    start_gps_ns: int
+    period_ns: float
+    end_gps_ns: float = math.inf  # set when the part stops (standby, reset, unplug)
+    k_done: int = 0  # samples already generated
+
+
+@dataclass(frozen=True)
+class Delivered:
+    """Truth for the samples the host received in full, in the order it got them."""
+
+    t_gps_ns: np.ndarray  # (n,) int64, the sample instants
+    true_mps2: np.ndarray  # (n, 3) the world's specific force at those instants
+    measured_mps2: np.ndarray  # (n, 3) after bias, scale and noise, before quantisation
+
+
+class SimAccel:
+    """Behaviour common to both parts; see the subclasses for the registers."""
+
+    part = ""
+    regmap: rm.RegMap
+    profile_default: AccelProfile
+
+    def __init__(self, world: World, address: int, *, profile: AccelProfile | None = None,
+                 odr_error: float | None = None, temperature_c: float = 25.0,
+                 bias_mps2: tuple[float, float, float] | None = None,
+                 scale: tuple[float, float, float] | None = None):
+        self.world = world
+        self.address = int(address)
+        self.name = f"{self.part}@0x{self.address:02x}"
+        self.rng = world.rng(self.name)
+        self.profile = profile or self.profile_default
+        if odr_error is None:
+            # The parts' internal oscillators are specified to a few %.
+            odr_error = float(np.clip(self.rng.normal(0.0, 0.015), -0.04, 0.04))
+        self.odr_error = float(odr_error)
+        self.temperature_c = float(temperature_c)
+        p = self.profile
+        self._bias = np.array(bias_mps2 if bias_mps2 is not None else
+                              p.bias0_mps2 * self.rng.choice([-1.0, 1.0], 3), dtype=float)
+        self._scale = np.array(scale if scale is not None else np.full(3, p.scale0), dtype=float)
+        self._gm_t_gps_ns = world.t_gps_ns
+        self.runs: list[_Run] = []
+        self._t_gps_ns = world.t_gps_ns  # how far the model has been brought up to date
+        self._powered = True
+        self._txn_popped: list = []
+        self._deliv_t: list[np.ndarray] = []
+        self._deliv_true: list[np.ndarray] = []
+        self._deliv_meas: list[np.ndarray] = []
+        self._pending: list[tuple] = []
+        self.samples_generated = 0
+        self.samples_overwritten = 0
+        self._power_on_reset(world.t_gps_ns)
+
+    # -- to be provided by a part ----------------------------------------------
+    def _power_on_reset(self, t_gps_ns: int) -> None:
+        raise NotImplementedError
+
+    def _push_samples(self, t_gps_ns: np.ndarray, measured: np.ndarray, true: np.ndarray) -> None:
+        raise NotImplementedError
+
+    def _nominal_odr_hz(self) -> float:
+        raise NotImplementedError
+
+    # -- power and the sample clock ---------------------------------------------
+    @property
+    def actual_odr_hz(self) -> float:
+        """The rate the part really samples at now (nominal times 1 + odr_error)."""
+        return self._nominal_odr_hz() * (1.0 + self.odr_error)
+
+    def _open_run(self) -> _Run | None:
+        if self.runs and self.runs[-1].end_gps_ns == math.inf:
+            return self.runs[-1]
+        return None
+
+    def _start_run(self, t_gps_ns: int) -> None:
+        self._end_run(t_gps_ns)
+        self.runs.append(_Run(int(t_gps_ns), 1e9 / self.actual_odr_hz))
+
+    def _end_run(self, t_gps_ns: int) -> None:
+        run = self._open_run()
+        if run is not None:
+            self._generate(t_gps_ns)
+            run.end_gps_ns = int(t_gps_ns)
+
+    def _window_ns(self, f) -> tuple[int, float]:
+        start = self.world.t0_gps_ns + int(round(f.start_s * 1e9))
+        end = math.inf if math.isinf(f.end_s) else self.world.t0_gps_ns + int(round(f.end_s * 1e9))
+        return start, end
+
+    def _windows(self, name: str) -> list[tuple[int, float]]:
+        out = []
+        for f in self.world.faults:
+            want = f.params.get("address")
+            if f.name == name and (want is None or int(want) == self.address):
+                out.append(self._window_ns(f))
+        return sorted(out)
+
+    def _advance(self, t_gps_ns: int) -> None:
+        """Bring the model up to ``t_gps_ns``, living through any unplug in between."""
+        t = max(int(t_gps_ns), self._t_gps_ns)
+        for start, end in self._windows("accel_unplug"):
+            if end <= self._t_gps_ns or start > t:
+                continue
+            if self._powered:
+                self._end_run(max(start, self._t_gps_ns))
+                self._powered = False
+            if end <= t:
+                self._power_on_reset(int(end))
+                self._powered = True
+                self._t_gps_ns = int(end)
+            else:
+                self._t_gps_ns = t
+                return
+        if self._powered:
+            self._generate(t)
+        self._t_gps_ns = t
+
+    def _k_last(self, run: _Run, t_gps_ns: float) -> int:
+        """The last sample index k with its time <= t (times are start + rint(k P))."""
+        if t_gps_ns < run.start_gps_ns:
+            return 0
+        k = int((t_gps_ns - run.start_gps_ns) // run.period_ns)
+        while k > 0 and run.start_gps_ns + round(k * run.period_ns) > t_gps_ns:
+            k -= 1
+        while run.start_gps_ns + round((k + 1) * run.period_ns) <= t_gps_ns:
+            k += 1
+        return k
+
+    def _run_times(self, run: _Run, k_lo: int, k_hi: int) -> np.ndarray:
+        k = np.arange(k_lo, k_hi + 1, dtype=np.float64)
+        return run.start_gps_ns + np.rint(k * run.period_ns).astype(np.int64)
+
+    def _stuck_mask(self, times: np.ndarray) -> np.ndarray:
+        keep = np.ones(len(times), dtype=bool)
+        for start, end in self._windows("accel_stuck"):
+            keep &= ~((times >= start) & (times < end))
+        return keep
+
+    def _generate(self, t_gps_ns: int) -> None:
+        run = self._open_run()
+        if run is None:
+            return
+        k_hi = self._k_last(run, min(t_gps_ns, run.end_gps_ns))
+        if k_hi <= run.k_done:
+            return
+        times = self._run_times(run, run.k_done + 1, k_hi)
+        run.k_done = k_hi
+        times = times[self._stuck_mask(times)]
+        if len(times) == 0:
+            return
+        true = self.world.specific_force_mps2(self.world.t_s(times))
+        self._step_errors(int(times[-1]))
+        p = self.profile
+        noise = p.noise_sigma_mps2(self.actual_odr_hz) * self.rng.standard_normal((len(times), 3))
+        measured = (1.0 + self._scale) * true + self._bias + noise
+        self.samples_generated += len(times)
+        self._push_samples(times, measured, true)
+
+    def _step_errors(self, t_gps_ns: int) -> None:
+        """Gauss-Markov bias and scale, stepped once per chunk: they drift over
+        minutes to hours, a chunk spans milliseconds."""
+        dt = (t_gps_ns - self._gm_t_gps_ns) * 1e-9
+        if dt <= 0:
+            return
+        self._gm_t_gps_ns = t_gps_ns
+        p = self.profile
+        for x, sigma, tau in ((self._bias, p.sigma_bias_mps2, p.tau_bias_s),
+                              (self._scale, p.sigma_scale, p.tau_scale_s)):
+            phi = math.exp(-dt / tau)
+            x *= phi
+            x += sigma * math.sqrt(1.0 - phi * phi) * self.rng.standard_normal(3)
+
+    # -- truth for time sync and scoring ----------------------------------------
+    def sample_times_gps_ns(self, t0_gps_ns: int, t1_gps_ns: int) -> np.ndarray:
+        """True GPS times of every conversion in [t0, t1), int64 ns.
+
+        Uses the runs known so far; the open run is extended into the future
+        as long as nothing changes the configuration (it stops at the next
+        unplug window); conversions hidden by ``accel_stuck`` are left out.
+        """
+        out = []
+        unplugs = self._windows("accel_unplug")
+        for run in self.runs:
+            end = run.end_gps_ns
+            for start, _ in unplugs:
+                if start > run.start_gps_ns:
+                    end = min(end, start)
+                    break
+            lo = max(t0_gps_ns - 1, run.start_gps_ns)
+            hi = min(t1_gps_ns - 1, end)
+            if hi <= lo:
+                continue
+            k_lo, k_hi = self._k_last(run, lo) + 1, self._k_last(run, hi)
+            if k_hi >= k_lo:
+                out.append(self._run_times(run, k_lo, k_hi))
+        times = np.concatenate(out) if out else np.zeros(0, dtype=np.int64)
+        times = times[(times >= t0_gps_ns) & (times < t1_gps_ns)]
+        return times[self._stuck_mask(times)]
+
+    def take_delivered(self) -> Delivered:
+        """Truth of the samples delivered in full since the last call, oldest first."""
+        if self._deliv_t:
+            d = Delivered(np.concatenate(self._deliv_t), np.concatenate(self._deliv_true),
+                          np.concatenate(self._deliv_meas))
+        else:
+            d = Delivered(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)))
+        self._deliv_t, self._deliv_true, self._deliv_meas = [], [], []
+        return d
+
+    def _deliver(self, records: list[tuple]) -> None:
+        if records:
+            self._deliv_t.append(np.array([r[0] for r in records], dtype=np.int64))
+            self._deliv_true.append(np.array([r[1] for r in records]).reshape(-1, 3))
+            self._deliv_meas.append(np.array([r[2] for r in records]).reshape(-1, 3))
+
+    # -- the bus side -------------------------------------------------------------
+    def present(self, t_gps_ns: int) -> bool:
+        self._advance(t_gps_ns)
+        return self._powered
+
+    def begin(self, t_gps_ns: int) -> None:
+        self._advance(t_gps_ns)
+        self._txn_popped = []
+
+
+class SimADXL355(SimAccel):
+    """ADXL355: 96-entry axis FIFO, 20-bit data, marker and empty bits, temperature."""
+
+    part = "adxl355"
+    regmap = rm.ADXL355
+    profile_default = ADXL355_PROFILE
+
+    def __init__(self, world: World, address: int = 0x1D, **kw):
+        super().__init__(world, address, **kw)
+
+    def _power_on_reset(self, t_gps_ns: int) -> None:
+        self._end_run(t_gps_ns)
+        self.regs = bytearray(0x40)
+        for addr, value in self.regmap.reset_values().items():
+            self.regs[addr] = value
+        self.fifo: deque = deque()  # entries (3 bytes, axis 0-2, sample record)
+        self._latest = bytes(9)
+        self._ovr = False
+        self._data_rdy = False
+        self._pointer = 0
+        self._hpf_state = None
+
+    def _nominal_odr_hz(self) -> float:
+        return rm.ADXL355_ODR_HZ.get(self.regs[0x28] & 0x0F, 3.906)
+
+    def _range_g(self) -> int:
+        code = self.regs[0x2C] & 0x03
+        return {v: k for k, v in rm.ADXL355_RANGE_CODE.items()}.get(code, 2)
+
+    def _measuring(self) -> bool:
+        return not self.regs[0x2D] & rm.ADXL355_POWER_STANDBY
+
+    def _high_pass(self, measured: np.ndarray) -> np.ndarray:
+        code = (self.regs[0x28] >> 4) & 0x07
+        if code == 0:
+            self._hpf_state = None
+            return measured
+        # First-order digital high-pass at the configured corner, per axis.
+        fc = rm.ADXL355_HPF_CORNER_PER_ODR.get(code, 0.0) * self._nominal_odr_hz()
+        a = 1.0 / (1.0 + 2.0 * math.pi * fc / self.actual_odr_hz)
+        x_prev, y_prev = self._hpf_state if self._hpf_state is not None else (measured[0], np.zeros(3))
+        out = np.empty_like(measured)
+        for i in range(len(measured)):
+            y_prev = a * (y_prev + measured[i] - x_prev)
+            x_prev = measured[i]
+            out[i] = y_prev
+        self._hpf_state = (x_prev, y_prev)
+        return out
+
+    def _push_samples(self, times, measured, true) -> None:
+        lsb_per_g = rm.ADXL355_LSB_PER_G[self._range_g()]
+        filtered = self._high_pass(measured)
+        counts = np.clip(np.rint(filtered / G0_MPS2 * lsb_per_g), -(1 << 19), (1 << 19) - 1).astype(np.int64)
+        words = (counts & 0xFFFFF) << 4  # 20 bits left-aligned in 24
+        words[:, 0] |= rm.ADXL355_FIFO_X_MARKER
+        raw = np.empty((len(times), 3, 3), dtype=np.uint8)
+        raw[:, :, 0] = (words >> 16) & 0xFF
+        raw[:, :, 1] = (words >> 8) & 0xFF
+        raw[:, :, 2] = words & 0xFF
+        blob = raw.tobytes()
+        fifo = self.fifo
+        for i in range(len(times)):
+            rec = (int(times[i]), true[i], measured[i])
+            base = 9 * i
+            for axis in range(3):
+                if len(fifo) >= rm.ADXL355_FIFO_DEPTH:
+                    fifo.popleft()  # "FIFO_OVR: the oldest data is lost"
+                    self._ovr = True
+                    self.samples_overwritten += 1
+                fifo.append((blob[base + 3 * axis: base + 3 * axis + 3], axis, rec))
+        last = raw[-1].copy()
+        last[0, 2] &= 0xF0  # XDATA1 has no marker bit
+        self._latest = last.tobytes()
+        self._data_rdy = True
+
+    # registers
+    def i2c_write(self, data: bytes) -> None:
+        if not data:
+            return
+        self._pointer = data[0] & 0x3F
+        for value in data[1:]:
+            self._write_reg(self._pointer, value)
+            self._pointer = (self._pointer + 1) & 0x3F
+
+    def _write_reg(self, addr: int, value: int) -> None:
+        t = self._t_gps_ns
+        if addr == 0x2F:
+            if value == rm.ADXL355_RESET_CODE:
+                self._power_on_reset(t)
+            return
+        reg = next((r for r in self.regmap if r.address <= addr < r.address + r.width), None)
+        if reg is None or reg.access == "r":
+            return  # reserved or read-only: ignored, as by the part
+        was_measuring, old_odr = self._measuring(), self.regs[0x28] & 0x0F
+        self.regs[addr] = value
+        if addr == 0x2D:
+            if was_measuring and not self._measuring():
+                self._end_run(t)
+            elif not was_measuring and self._measuring():
+                self._start_run(t)
+        elif addr == 0x28 and self._measuring() and (value & 0x0F) != old_odr:
+            self._start_run(t)
+
+    def i2c_read(self, n: int) -> bytes:
+        out = bytearray()
+        fifo_byte = 0
+        entry = b""
+        for _ in range(n):
+            p = self._pointer
+            if p == 0x11:
+                # FIFO_DATA does not auto-increment: each 3 bytes pop one entry.
+                if fifo_byte % 3 == 0:
+                    if self.fifo:
+                        item = self.fifo.popleft()
+                        self._txn_popped.append(item)
+                        entry = item[0]
+                    else:
+                        entry = bytes((0, 0, rm.ADXL355_FIFO_EMPTY))
+                out.append(entry[fifo_byte % 3])
+                fifo_byte += 1
+                continue
+            out.append(self._read_reg(p))
+            self._pointer = (p + 1) & 0x3F
+        return bytes(out)
+
+    def _read_reg(self, addr: int) -> int:
+        if addr == 0x04:
+            status = (rm.ADXL355_STATUS_DATA_RDY if self._data_rdy else 0)
+            if len(self.fifo) >= max(1, self.regs[0x29]):
+                status |= rm.ADXL355_STATUS_FIFO_FULL
+            if self._ovr:
+                status |= rm.ADXL355_STATUS_FIFO_OVR
+            self._ovr = self._data_rdy = False  # latched until STATUS is read
+            return status
+        if addr == 0x05:
+            return len(self.fifo)
+        if addr in (0x06, 0x07):
+            raw = int(round(1885 - 9.05 * (self.temperature_c - 25.0) + self.rng.normal(0.0, 0.3)))
+            raw = min(max(raw, 0), 0xFFF)
+            return (raw >> 8) & 0x0F if addr == 0x06 else raw & 0xFF
+        if 0x08 <= addr <= 0x10:
+            return self._latest[addr - 0x08]
+        if 0x12 <= addr <= 0x1D or addr >= 0x30 or addr == 0x2F:
+            return 0
+        return self.regs[addr]
+
+    def end(self, ok: bool) -> None:
+        if ok:
+            # A sample counts as delivered when its X, Y and Z all came out of
+            # one successful transaction, in order: what a correct driver decodes.
+            popped, recs = self._txn_popped, []
+            for i in range(len(popped) - 2):
+                a, b, c = popped[i], popped[i + 1], popped[i + 2]
+                if a[1] == 0 and b[1] == 1 and c[1] == 2 and a[2] is b[2] is c[2]:
+                    recs.append(a[2])
+            self._deliver(recs)
+        self._txn_popped = []
+
+    # DRDY
+    def drdy_edge_times_gps_ns(self, t0_gps_ns: int, t1_gps_ns: int, pin: str = "DRDY") -> np.ndarray:
+        """Rising edges of the data-ready output on ``pin`` in [t0, t1), GPS ns.
+
+        DRDY rises at each conversion unless POWER_CTL.DRDY_OFF is set; INT1 /
+        INT2 carry it when INT_MAP.RDY_EN1 / RDY_EN2 is set. The register
+        state of now is applied to the whole interval.
+        """
+        if pin == "DRDY":
+            on = not self.regs[0x2D] & rm.ADXL355_POWER_DRDY_OFF
+        elif pin == "INT1":
+            on = bool(self.regs[0x2A] & rm.ADXL355_INT_RDY_EN1)
+        elif pin == "INT2":
+            on = bool(self.regs[0x2A] & rm.ADXL355_INT_RDY_EN2)
+        else:
+            raise ValueError(f"{self.name}: no pin {pin!r} (DRDY, INT1 or INT2)")
+        if not on:
+            return np.zeros(0, dtype=np.int64)
+        return self.sample_times_gps_ns(t0_gps_ns, t1_gps_ns)
+
+
+class SimADXL345(SimAccel):
+    """ADXL345: 32-entry set FIFO (+1 in the output registers), 16-bit little-endian."""
+
+    part = "adxl345"
+    regmap = rm.ADXL345
+    profile_default = ADXL345_PROFILE
+    FIFO_CAPACITY = rm.ADXL345_FIFO_DEPTH + 1
+
+    def __init__(self, world: World, address: int = 0x53, **kw):
+        super().__init__(world, address, **kw)
+
+    def _power_on_reset(self, t_gps_ns: int) -> None:
+        self._end_run(t_gps_ns)
+        self.regs = bytearray(0x40)
+        for addr, value in self.regmap.reset_values().items():
+            self.regs[addr] = value
+        self.fifo: deque = deque()  # (6 bytes, sample record)
+        self._latest = bytes(6)
+        self._ovr = False
+        self._pointer = 0
+        self._popping = False
+
+    def _nominal_odr_hz(self) -> float:
+        return rm.ADXL345_ODR_HZ[self.regs[0x2C] & 0x0F]
+
+    def _measuring(self) -> bool:
+        return bool(self.regs[0x2D] & rm.ADXL345_POWER_MEASURE)
+
+    def _lsb_per_g_and_limit(self) -> tuple[float, int]:
+        fmt = self.regs[0x31]
+        range_g = {v: k for k, v in rm.ADXL345_RANGE_CODE.items()}[fmt & 0x03]
+        if fmt & rm.ADXL345_FULL_RES:
+            return rm.ADXL345_FULL_RES_LSB_PER_G, int(range_g * 256)
+        return 512.0 / range_g, 512  # 10-bit mode
+
+    def _capacity(self) -> int:
+        mode = self.regs[0x38] & 0xC0
+        return 1 if mode == rm.ADXL345_FIFO_BYPASS else self.FIFO_CAPACITY
+
+    def _push_samples(self, times, measured, true) -> None:
+        lsb_per_g, limit = self._lsb_per_g_and_limit()
+        counts = np.clip(np.rint(measured / G0_MPS2 * lsb_per_g), -limit, limit - 1).astype("<i2")
+        blob = counts.tobytes()
+        cap, fifo_mode = self._capacity(), (self.regs[0x38] & 0xC0) == rm.ADXL345_FIFO_FIFO
+        for i in range(len(times)):
+            item = (blob[6 * i: 6 * i + 6], (int(times[i]), true[i], measured[i]))
+            if len(self.fifo) >= cap:
+                if fifo_mode:  # FIFO mode stops collecting when full
+                    self._ovr = True
+                    continue
+                self.fifo.popleft()  # stream/bypass: the oldest is replaced
+                self._ovr = True
+                self.samples_overwritten += 1
+            self.fifo.append(item)
+
+    def i2c_write(self, data: bytes) -> None:
+        if not data:
+            return
+        self._pointer = data[0] & 0x3F
+        for value in data[1:]:
+            self._write_reg(self._pointer, value)
+            self._pointer = (self._pointer + 1) & 0x3F
+
+    def _write_reg(self, addr: int, value: int) -> None:
+        t = self._t_gps_ns
+        reg = next((r for r in self.regmap if r.address <= addr < r.address + r.width), None)
+        if reg is None or reg.access == "r":
+            return
+        was, old_rate = self._measuring(), self.regs[0x2C] & 0x0F
+        old_mode = self.regs[0x38] & 0xC0
+        self.regs[addr] = value
+        if addr == 0x2D:
+            if was and not self._measuring():
+                self._end_run(t)
+            elif not was and self._measuring():
+                self._start_run(t)
+        elif addr == 0x2C and self._measuring() and (value & 0x0F) != old_rate:
+            self._start_run(t)
+        elif addr == 0x38 and (value & 0xC0) != old_mode:
+            self.fifo.clear()  # changing the FIFO mode clears it (bypass flushes)
+
+    def i2c_read(self, n: int) -> bytes:
+        out = bytearray()
+        start = self._pointer
+        head = self.fifo[0][0] if self.fifo else self._latest
+        for _ in range(n):
+            p = self._pointer
+            if 0x32 <= p <= 0x37:
+                out.append(head[p - 0x32])
+            else:
+                out.append(self._read_reg(p))
+            self._pointer = (p + 1) & 0x3F
+        if 0x32 <= start <= 0x37:
+            # Reading the data registers pops one FIFO entry when the read ends
+            # and clears DATA_READY / watermark / overrun.
+            if self.fifo:
+                item = self.fifo.popleft()
+                self._latest = item[0]
+                self._txn_popped.append(item)
+            self._ovr = False
+        return bytes(out)
+
+    def _read_reg(self, addr: int) -> int:
+        if addr == 0x30:
+            src = 0
+            if self.fifo:
+                src |= rm.ADXL345_INT_DATA_READY
+            if len(self.fifo) >= (self.regs[0x38] & 0x1F):
+                src |= rm.ADXL345_INT_WATERMARK
+            if self._ovr:
+                src |= rm.ADXL345_INT_OVERRUN
+            return src
+        if addr == 0x39:
+            return min(len(self.fifo), 0x3F)
+        if 0x01 <= addr <= 0x1C:
+            return 0
+        return self.regs[addr]
+
+    def end(self, ok: bool) -> None:
+        if ok:
+            self._deliver([item[1] for item in self._txn_popped])
+        self._txn_popped = []
+
+    def drdy_edge_times_gps_ns(self, t0_gps_ns: int, t1_gps_ns: int, pin: str = "INT1") -> np.ndarray:
+        """Rising edges of DATA_READY on INT1/INT2, GPS ns; only in FIFO bypass.
+
+        With the FIFO in use, DATA_READY is a level that stays high while the
+        FIFO holds data, so it marks no individual sample: asking then is an
+        error rather than a made-up answer.
+        """
+        if pin not in ("INT1", "INT2"):
+            raise ValueError(f"{self.name}: no pin {pin!r} (INT1 or INT2)")
+        mapped = "INT2" if self.regs[0x2F] & rm.ADXL345_INT_DATA_READY else "INT1"
+        if not self.regs[0x2E] & rm.ADXL345_INT_DATA_READY or mapped != pin:
+            return np.zeros(0, dtype=np.int64)
+        if self.regs[0x38] & 0xC0 != rm.ADXL345_FIFO_BYPASS:
+            raise ValueError(f"{self.name}: DATA_READY is a level while the FIFO is in use; "
+                             "per-sample edges exist only in bypass mode")
+        return self.sample_times_gps_ns(t0_gps_ns, t1_gps_ns)
+
+
+def make_sim_accel(world: World, part: str = "adxl355", address: int | None = None,
+                   bus=None, **twin_kw):
+    """A twin of ``part`` attached to ``bus`` (a new :class:`SimI2CBus` if None).
+
+    Returns ``(bus, twin)``.
+    """
+    from .i2c_bus import SimI2CBus
+
+    cls = {"adxl355": SimADXL355, "adxl345": SimADXL345}.get(part)
+    if cls is None:
+        raise ValueError(f"unknown accelerometer part {part!r} (adxl355 or adxl345)")
+    bus = bus if bus is not None else SimI2CBus(world)
+    twin = cls(world, address, **twin_kw) if address is not None else cls(world, **twin_kw)
+    bus.attach(twin)
+    return bus, twin
+
+
+__all__ = ["SimAccel", "SimADXL355", "SimADXL345", "Delivered", "make_sim_accel", "faults_at"]
