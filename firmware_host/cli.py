@@ -18,6 +18,7 @@ COMMAND_MODULES = [
     "cmd_fuse",
     "cmd_modbus_map",
     "cmd_modbus_serve",
+    "cmd_config",
 ]
 
 
