@@ -264,18 +264,17 @@ def test_pymodbus_write_paths(make_export, tmp_path):
 
 
 def test_allow_list_refuses_other_clients(make_export):
-    ex = make_export({"allowed_clients": ["127.0.0.2/32"]})
-    s = raw_connect(ex)
+    refusing = make_export({"allowed_clients": ["127.0.0.2/32", "10.0.0.0/8"]})
+    s = raw_connect(refusing)
     s.sendall(mbap(1, struct.pack(">BHH", 4, 0, 1)))
     assert closed_by_server(s)
     s.close()
-    try:
-        s2 = raw_connect(ex, source="127.0.0.2")
-    except OSError as exc:
-        pytest.skip(f"cannot bind a second loopback address here: {exc}")
-    with s2:
+    assert refusing.stats.rejected_connections == 1 and refusing.stats.requests == 0
+    accepting = make_export({"allowed_clients": ["10.0.0.0/8", "127.0.0.1"]})
+    with raw_connect(accepting) as s2:
         read_ok(s2)
-    assert ex.stats.rejected_connections == 1
+    assert accepting.stats.rejected_connections == 0
+    assert accepting.client_allowed("::ffff:127.0.0.1") and not accepting.client_allowed("127.0.0.3")
 
 
 # ---- tests: hostile frames --------------------------------------------------------------
