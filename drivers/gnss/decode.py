@@ -110,9 +110,11 @@ class Framer:
     """
 
     def __init__(self, counters: DecoderCounters | None = None, *,
-                 parse_rtcm: bool = True):
+                 parse_rtcm: bool = True, msgmode: int = 0):
         self.counters = counters if counters is not None else DecoderCounters()
         self.parse_rtcm = parse_rtcm
+        # pyubx2 msgmode: 0 GET (receiver output); 3 SETPOLL (what a host sends a receiver)
+        self.msgmode = msgmode
         self._buf = bytearray()
         self._base = 0  # absolute stream offset of _buf[0]
         self._reject_end = 0  # absolute end of the last rejected frame's span
@@ -212,7 +214,7 @@ class Framer:
         if len(buf) < n:
             return self._incomplete(final, n)
         try:
-            msg = UBXReader.parse(bytes(buf[:n]))
+            msg = UBXReader.parse(bytes(buf[:n]), msgmode=self.msgmode)
         except ube.UBXParseError:
             self._reject(n, "checksum")  # header, length and checksum are all it checks
             return True
@@ -376,6 +378,7 @@ class StreamDecoder:
         self._pvt = None
         self._hp = None
         self._stream_has_hp = False
+        self._stream_has_pvt = False
         # NMEA epoch under assembly
         self._nmea_tod: dt.time | None = None
         self._gga = None
@@ -437,6 +440,7 @@ class StreamDecoder:
     def _on_ubx(self, frame: Frame, out: list) -> None:
         msg, ident, t = frame.msg, frame.identity, frame.t_mono_ns
         if ident == "NAV-PVT":
+            self._stream_has_pvt = True
             if self._ubx_itow is not None and self._ubx_itow != msg.iTOW:
                 self._emit_ubx(out, t)
             self._ubx_itow, self._pvt = msg.iTOW, msg
@@ -571,6 +575,8 @@ class StreamDecoder:
         if not (complete or force):
             return
         self._gga, self._gst, self._nmea_tod = None, None, None
+        if self._stream_has_pvt:
+            return  # the same epoch comes as NAV-PVT, with more in it: one fix per epoch
         if when is None:
             self.counters.untimed_epochs += 1
             return
