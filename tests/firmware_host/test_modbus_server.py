@@ -417,6 +417,8 @@ def test_pymodbus_serial_client_and_raw_rtu_frames(rtu_export):
         assert ask(good[:-1] + bytes((good[-1] ^ 0xFF,)), 9) == b""              # bad CRC: silence
         assert ask(rtu(0, struct.pack(">BHH", 4, 0, 2)), 9) == b""               # broadcast read: silence
         assert ask(rtu(9, struct.pack(">BHH", 4, 0, 2)), 9) == b""               # other unit: silence
+        assert ask(rtu(9, struct.pack(">BHH", 4, 0, 200)), 5) == b""             # ... even when malformed
+        assert ask(rtu(9, bytes((0x2B, 0x0E, 0x01, 0x00))), 5) == b""            # ... or unknown
         assert ask(rtu(7, struct.pack(">BHH", 4, 0, 200)), 5) == rtu(7, b"\x84\x03")
         assert ask(rtu(7, bytes((0x2B, 0x0E, 0x01, 0x00))), 5) == rtu(7, b"\xab\x01")
         assert ask(rtu(7, struct.pack(">BHH", 6, 0, 1)), 5) == rtu(7, b"\x86\x01")
