@@ -15,8 +15,8 @@ class FusionConfig:
     gravity_mps2: float | None = None  # nominal gravity in the raw signal; None: detect
     init_window_s: float = 5.0  # accelerometer data used to initialise bias and gravity
     gap_factor: float = 3.0  # an accelerometer interval this many periods long is a gap
-    lag_s: float = 1.0  # fixed-lag smoother: the least lag of the live stream, s
-    block_s: float = 0.5  # fixed-lag smoother: stream emitted in blocks of this length, s
+    lag_s: float = 1.9  # fixed-lag smoother: the least lag of the live stream, s
+    block_s: float = 0.1  # fixed-lag smoother: stream emitted in blocks of this length, s
     multipath_cutoff_hz: float = 0.2  # Chebyshev split: long-period below, dynamic above
     min_gnss_hz: float = 0.5
     min_accel_hz: float = 20.0

@@ -68,6 +68,40 @@ PHI_01, PHI_02, PHI_03, PHI_12, PHI_13, PHI_22, PHI_33 = range(7)
 N_PHI = 7
 
 
+@njit(cache=True, inline="always")
+def _phi_p_phit(P, tmp, dt, p02, p03, p12, p13, eb, ef):
+    """P <- Phi P Phi' for the transition's sparsity (identity plus seven entries)."""
+    for k in range(5):
+        tmp[0, k] = P[0, k] + dt * P[1, k] + p02 * P[2, k] + p03 * P[3, k]
+        tmp[1, k] = P[1, k] + p12 * P[2, k] + p13 * P[3, k]
+        tmp[2, k] = eb * P[2, k]
+        tmp[3, k] = ef * P[3, k]
+        tmp[4, k] = P[4, k]
+    for j in range(5):
+        P[j, 0] = tmp[j, 0] + dt * tmp[j, 1] + p02 * tmp[j, 2] + p03 * tmp[j, 3]
+        P[j, 1] = tmp[j, 1] + p12 * tmp[j, 2] + p13 * tmp[j, 3]
+        P[j, 2] = eb * tmp[j, 2]
+        P[j, 3] = ef * tmp[j, 3]
+        P[j, 4] = tmp[j, 4]
+
+
+@njit(cache=True, inline="always")
+def _phit_m_phi(M, tmp, dt, p02, p03, p12, p13, eb, ef):
+    """M <- Phi' M Phi (the adjoint's transition), same sparsity."""
+    for k in range(5):
+        tmp[0, k] = M[0, k]
+        tmp[1, k] = dt * M[0, k] + M[1, k]
+        tmp[2, k] = p02 * M[0, k] + p12 * M[1, k] + eb * M[2, k]
+        tmp[3, k] = p03 * M[0, k] + p13 * M[1, k] + ef * M[3, k]
+        tmp[4, k] = M[4, k]
+    for j in range(5):
+        M[j, 0] = tmp[j, 0]
+        M[j, 1] = dt * tmp[j, 0] + tmp[j, 1]
+        M[j, 2] = p02 * tmp[j, 0] + p12 * tmp[j, 1] + eb * tmp[j, 2]
+        M[j, 3] = p03 * tmp[j, 0] + p13 * tmp[j, 1] + ef * tmp[j, 3]
+        M[j, 4] = tmp[j, 4]
+
+
 @njit(cache=True)
 def forward(t, kind, val, raw, r, qa, x, P, carry, prm, o_x, o_P, o_upd, o_y, o_S, o_K, o_phi):
     """Run the filter over nodes ``0..n-1`` (time-ordered); updates x, P, carry in place.
@@ -82,7 +116,6 @@ def forward(t, kind, val, raw, r, qa, x, P, carry, prm, o_x, o_P, o_upd, o_y, o_
     n = t.shape[0]
     qv, sb, tb, sf, tf, ql = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5]
     b_anchor, f_anchor, gate, max_gated = prm[6], prm[7], prm[8], prm[9]
-    Phi = np.eye(5)
     tmp = np.empty((5, 5))
     A = np.empty((5, 5))
     for i in range(n):
@@ -98,35 +131,19 @@ def forward(t, kind, val, raw, r, qa, x, P, carry, prm, o_x, o_P, o_upd, o_y, o_
         ef = np.exp(-dt / tf)
         x[2] = b_anchor + (x[2] - b_anchor) * eb
         x[3] = f_anchor + (x[3] - f_anchor) * ef
-        # transition of the error state
-        Phi[0, 1] = dt
-        Phi[0, 2] = -c * dt * dt * 0.5
-        Phi[0, 3] = -c * abar * dt * dt * 0.5
-        Phi[1, 2] = -c * dt
-        Phi[1, 3] = -c * abar * dt
-        Phi[2, 2] = eb
-        Phi[3, 3] = ef
-        o_phi[i, 0] = Phi[0, 1]
-        o_phi[i, 1] = Phi[0, 2]
-        o_phi[i, 2] = Phi[0, 3]
-        o_phi[i, 3] = Phi[1, 2]
-        o_phi[i, 4] = Phi[1, 3]
+        # transition of the error state (kept for the backward pass)
+        p02 = -c * dt * dt * 0.5
+        p03 = -c * abar * dt * dt * 0.5
+        p12 = -c * dt
+        p13 = -c * abar * dt
+        o_phi[i, 0] = dt
+        o_phi[i, 1] = p02
+        o_phi[i, 2] = p03
+        o_phi[i, 3] = p12
+        o_phi[i, 4] = p13
         o_phi[i, 5] = eb
         o_phi[i, 6] = ef
-        # P = Phi P Phi' + Q
-        for j in range(5):
-            for k in range(5):
-                s = 0.0
-                for m in range(5):
-                    s += Phi[j, m] * P[m, k]
-                tmp[j, k] = s
-        for j in range(5):
-            for k in range(j, 5):
-                s = 0.0
-                for m in range(5):
-                    s += tmp[j, m] * Phi[k, m]
-                P[j, k] = s
-                P[k, j] = s
+        _phi_p_phit(P, tmp, dt, p02, p03, p12, p13, eb, ef)
         q = qa[i]
         dt2 = dt * dt
         P[0, 0] += qv * dt2 * dt / 3.0 + q * dt2 * dt2 * 0.25
@@ -210,7 +227,6 @@ def backward(o_x, o_P, o_upd, o_y, o_S, o_K, o_phi, lam, Lam, k_hi, k_lo, k_out,
     Lt = np.empty((5, 5))
     C = np.empty((5, 5))
     tmp = np.empty((5, 5))
-    Phi = np.eye(5)
     for k in range(k_hi, k_lo - 1, -1):
         if k <= k_out:
             P = o_P[k]
@@ -272,29 +288,14 @@ def backward(o_x, o_P, o_upd, o_y, o_S, o_K, o_phi, lam, Lam, k_hi, k_lo, k_out,
                 lt[j] = lam[j]
                 for m in range(5):
                     Lt[j, m] = Lam[j, m]
-        Phi[0, 1] = o_phi[k, 0]
-        Phi[0, 2] = o_phi[k, 1]
-        Phi[0, 3] = o_phi[k, 2]
-        Phi[1, 2] = o_phi[k, 3]
-        Phi[1, 3] = o_phi[k, 4]
-        Phi[2, 2] = o_phi[k, 5]
-        Phi[3, 3] = o_phi[k, 6]
+        ph = o_phi[k]
         # lam = Phi' lt ; Lam = Phi' Lt Phi
+        lam[0] = lt[0]
+        lam[1] = ph[0] * lt[0] + lt[1]
+        lam[2] = ph[1] * lt[0] + ph[3] * lt[1] + ph[5] * lt[2]
+        lam[3] = ph[2] * lt[0] + ph[4] * lt[1] + ph[6] * lt[3]
+        lam[4] = lt[4]
+        _phit_m_phi(Lt, tmp, ph[0], ph[1], ph[2], ph[3], ph[4], ph[5], ph[6])
         for j in range(5):
-            s = 0.0
             for m in range(5):
-                s += Phi[m, j] * lt[m]
-            lam[j] = s
-        for j in range(5):
-            for m in range(5):
-                s = 0.0
-                for q in range(5):
-                    s += Phi[q, j] * Lt[q, m]
-                tmp[j, m] = s
-        for j in range(5):
-            for m in range(j, 5):
-                s = 0.0
-                for q in range(5):
-                    s += tmp[j, q] * Phi[q, m]
-                Lam[j, m] = s
-                Lam[m, j] = s
+                Lam[j, m] = Lt[j, m]

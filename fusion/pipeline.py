@@ -75,6 +75,7 @@ def run(t_accel_s, accel_mps2, t_gnss_s, height_m, quality=None, sigma_m=None,
     modes = {
         "gnss": gnss_modes(t_gnss_s, height_m, var, cfg),
         "accel": accel_modes(t_accel_s, accel_mps2, g, cfg),
-        "fused": find_modes(dyn, fs, fmin_hz=cfg.multipath_cutoff_hz),
+        # on the fused height itself: the split would shape its error spectrum into a hump above the cutoff
+        "fused": find_modes(series.height_m, fs, fmin_hz=cfg.multipath_cutoff_hz),
     }
     return PipelineResult(series, causal, long, dyn, modes, inn, counters, g)

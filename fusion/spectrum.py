@@ -65,6 +65,7 @@ def _interp_peak(f: np.ndarray, p: np.ndarray, i: int) -> float:
 
 
 def _half_width_hz(f: np.ndarray, p: np.ndarray, i: int) -> float:
+    """Half-power half-width of the peak at bin i, measured on the bins (>= one bin)."""
     half = 0.5 * p[i]
     lo = i
     while lo > 0 and p[lo] > half:
@@ -72,12 +73,17 @@ def _half_width_hz(f: np.ndarray, p: np.ndarray, i: int) -> float:
     hi = i
     while hi < len(p) - 1 and p[hi] > half:
         hi += 1
-    return max(0.5 * (f[hi] - f[lo]), f[1] - f[0]) * 0.5
+    return max(0.5 * (f[hi] - f[lo]), f[1] - f[0])
+
+
+# A steady sinusoid through the Blackman-Harris window is 1.9 bins wide at half
+# power; measured on the bins that is at most two bins each side.
+LOBE_HALF_WIDTH_BINS = 2.0
 
 
 def find_modes(x: np.ndarray, fs_hz: float, *, fmin_hz: float = 0.2, fmax_hz: float | None = None,
                window_s: float | None = None, min_snr_db: float = 10.0, p_false: float = 0.01,
-               floor_width_hz: float = 1.0, max_modes: int = 12,
+               floor_width_hz: float = 1.0, max_modes: int = 12, max_damping: float = 0.1,
                spectrum: Spectrum | None = None) -> list[Mode]:
     """Modes of a uniformly sampled series, sorted by frequency."""
     sp = spectrum or welch_spectrum(x, fs_hz, window_s)
@@ -96,8 +102,12 @@ def find_modes(x: np.ndarray, fs_hz: float, *, fmin_hz: float = 0.2, fmax_hz: fl
     cand = [i for i in range(1, len(p) - 1)
             if band[i] and p[i] >= p[i - 1] and p[i] > p[i + 1] and ratio[i] > thr]
     cand.sort(key=lambda i: -p[i])
+    lobe = LOBE_HALF_WIDTH_BINS * df
     kept: list[int] = []
     for i in cand:
+        # a mode is a lightly damped resonance: half-power half-width ~ damping x frequency
+        if _half_width_hz(f, p, i) > max(2.0 * lobe, max_damping * f[i]):
+            continue
         leak = False
         for j in kept:
             w = _half_width_hz(f, p, j)

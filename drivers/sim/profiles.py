@@ -3,7 +3,8 @@
 The accelerometer model is the paper's (eq. 1-3)::
 
     a_raw = (1 + f) (a + g) + b + v_a,   v_a ~ N(0, vrw^2 * odr)
-    b' = -b / tau_b + w_b,   f' = -f / tau_f + w_f   (first-order Gauss-Markov)
+    b = b_on + b_gm,  b_gm' = -b_gm / tau_b + w_b     (first-order Gauss-Markov)
+    f = f_on + f_gm,  f_gm' = -f_gm / tau_f + w_f
 
 with ``a`` the kinematic vertical acceleration and ``g`` gravity when the
 axis is vertical. ``bias0``/``scale0`` are the processes' values at t = 0 and
@@ -37,6 +38,8 @@ class AccelProfile:
     sigma_scale: float
     tau_scale_s: float
     range_g: float = 10.0
+    bias_on_mps2: float = 0.0  # constant turn-on bias
+    scale_on: float = 0.0  # constant turn-on scale-factor error
 
     def noise_sigma_mps2(self, odr_hz: float) -> float:
         """Per-sample white-noise standard deviation at this output rate."""
@@ -73,7 +76,17 @@ ADXL345 = AccelProfile(
     range_g=16.0,
 )
 
-PROFILES = {p.name: p for p in (CROSSBOW_IMU400CC, ADXL355, ADXL345)}
+# The same Table 1 read the other way: 12 mg and 4000 ppm as constant turn-on
+# errors, with slow Gauss-Markov wander (1 mg, 400 ppm) on the same time constants.
+CROSSBOW_TURN_ON = AccelProfile(
+    name="crossbow-imu400cc-turn-on",
+    vrw_mps_sqrt_s=vrw_from_m_s_sqrt_h(0.5),
+    bias0_mps2=0.0, sigma_bias_mps2=1.0 * MG_MPS2, tau_bias_s=200.0,
+    scale0=0.0, sigma_scale=400e-6, tau_scale_s=1000.0,
+    range_g=10.0, bias_on_mps2=12.0 * MG_MPS2, scale_on=4000e-6,
+)
+
+PROFILES = {p.name: p for p in (CROSSBOW_IMU400CC, CROSSBOW_TURN_ON, ADXL355, ADXL345)}
 
 
 def gauss_markov(t_s: np.ndarray, x0: float, sigma: float, tau_s: float,
@@ -104,8 +117,9 @@ def accel_raw(t_s: np.ndarray, accel_mps2: np.ndarray, profile: AccelProfile, od
 
     Returns (a_raw_mps2, bias_mps2, scale) at each time.
     """
-    b = gauss_markov(t_s, profile.bias0_mps2, profile.sigma_bias_mps2, profile.tau_bias_s, rng)
-    f = gauss_markov(t_s, profile.scale0, profile.sigma_scale, profile.tau_scale_s, rng)
+    b = profile.bias_on_mps2 + gauss_markov(t_s, profile.bias0_mps2, profile.sigma_bias_mps2,
+                                            profile.tau_bias_s, rng)
+    f = profile.scale_on + gauss_markov(t_s, profile.scale0, profile.sigma_scale, profile.tau_scale_s, rng)
     noise = profile.noise_sigma_mps2(odr_hz) * rng.standard_normal(len(t_s))
     raw = (1.0 + f) * (np.asarray(accel_mps2) + gravity_mps2) + b + noise
     return raw, b, f
