@@ -27,8 +27,9 @@ class SimRig:
     def __init__(self, part: str, seed: int = 21):
         self.part = part
         self.world = World(seed=seed, tilt_rad=(0.05, -0.1))
-        # 4 kHz of ADXL355 sets is 324 kbit/s on the wire: a 400 kHz bus would be
-        # 81 % busy and overrun on every latency spike, so the 355 runs at 1 MHz.
+        # 4 kHz of ADXL355 sets is 324 kbit/s on the wire: a 400 kHz bus is 85 %
+        # busy and a full FIFO takes 6.5 ms to read (it refills meanwhile), so
+        # the 355 runs at 1 MHz, the rate the appliance should configure.
         # The ADXL345's I2C stops at 400 kHz, where its datasheet allows 800 Hz.
         clock_hz = 1_000_000 if part == "adxl355" else 400_000
         self.bus, self.twin = make_sim_accel(self.world, part, bus=SimI2CBus(self.world, clock_hz=clock_hz))
