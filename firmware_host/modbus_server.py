@@ -487,16 +487,45 @@ class _Handler(ServerRequestHandler):
         self.export.stats.exceptions[int(code)] += 1
         body = bytes(((pdu[0] if pdu else 0) | 0x80, int(code)))
         if self.serial:
-            self.send(_rtu_encode(unit, body))
+            frame = _rtu_encode(unit, body)
         else:
-            self.send(struct.pack(">HHHB", tid, 0, len(body) + 1, unit) + body)
+            frame = struct.pack(">HHHB", tid, 0, len(body) + 1, unit) + body
+        # Queued behind the requests already scheduled, so that pipelined
+        # requests are answered in the order they came.
+        self.loop.call_soon(self._send_if_open, frame)
+
+    def _send_if_open(self, frame: bytes) -> None:
+        if self.transport is not None:
+            self.send(frame)
 
     def callback_data(self, data: bytes, addr: tuple | None = None) -> int:
         if self.serial:
             return self._rtu_data(data, addr)
-        return self._tcp_data(data, addr)
+        # Modbus/TCP allows several outstanding requests; serve every complete
+        # frame in the buffer, not only the first (pymodbus would leave the
+        # rest until more bytes arrive).
+        used = 0
+        while used < len(data) and self.transport is not None:
+            n = self._tcp_frame(data[used:], addr)
+            if n == 0:
+                break
+            used += n
+        return used
 
-    def _tcp_data(self, data: bytes, addr) -> int:
+    def _delegate(self, data: bytes, addr) -> int:
+        """Let pymodbus decode one frame; serve the decoded request as its own task."""
+        n = super().callback_data(data, addr)
+        pdu, self.last_pdu = self.last_pdu, None
+        if pdu is not None:
+            # The request travels with its task instead of through
+            # ``self.last_pdu``, which the next frame would overwrite.
+            self.loop.create_task(self._serve(pdu, addr))
+        return n
+
+    def handle_later(self) -> None:
+        """Disabled: requests are scheduled by :meth:`_delegate`."""
+
+    def _tcp_frame(self, data: bytes, addr) -> int:
         if len(data) < 7:
             return 0  # MBAP header incomplete: wait for more
         tid, pid, length, unit = struct.unpack(">HHHB", data[:7])
@@ -515,7 +544,8 @@ class _Handler(ServerRequestHandler):
         if code is not None:
             self._exception(pdu, code, unit, tid)
             return end
-        return super().callback_data(data, addr)
+        used = self._delegate(data[:end], addr)
+        return used or end
 
     def _rtu_data(self, data: bytes, addr) -> int:
         unit_id = self.export.config.rtu.unit_id
@@ -531,7 +561,7 @@ class _Handler(ServerRequestHandler):
                 else:
                     self.export.stats.other_unit_frames += 1
                 return len(data)
-            return super().callback_data(data, addr)
+            return self._delegate(data, addr)
         size, unit, pdu = frame
         if unit != unit_id:
             self.export.stats.other_unit_frames += 1
@@ -541,16 +571,20 @@ class _Handler(ServerRequestHandler):
         if code is not None:
             self._exception(pdu, code, unit)
             return size
-        return super().callback_data(data, addr)
+        return self._delegate(data, addr)
 
-    async def handle_request(self):
-        pdu = self.last_pdu
-        if pdu is None:
-            return
+    async def _serve(self, pdu, addr) -> None:
         if self.serial and pdu.dev_id != self.export.config.rtu.unit_id:
-            self.export.stats.other_unit_frames += 1
+            self.export.stats.other_unit_frames += 1   # found by pymodbus' frame hunting
             return
-        await super().handle_request()
+        try:
+            response = await pdu.datastore_update(self.server.context, pdu.dev_id)
+        except Exception:  # a datastore bug must cost one answer, not the server
+            log.exception("modbus: request %s failed", pdu)
+            response = ExceptionResponse(pdu.function_code, ExcCodes.DEVICE_FAILURE)
+        response.transaction_id = pdu.transaction_id
+        response.dev_id = pdu.dev_id
+        self.server_send(response, addr)
 
     def server_send(self, pdu, addr):
         if isinstance(pdu, ExceptionResponse):

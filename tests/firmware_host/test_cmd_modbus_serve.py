@@ -5,6 +5,7 @@ import math
 import re
 import subprocess
 import sys
+import time
 
 import pytest
 from pymodbus.client import ModbusTcpClient
@@ -41,11 +42,10 @@ def test_modbus_serve_command_serves_the_source():
             assert c.connect()
             codec = RegisterCodec()
             d1 = codec.decode_input_registers(c.read_input_registers(0, count=INPUT_REGISTER_COUNT).registers)
-            d2 = d1
-            for _ in range(50):
+            d2, deadline = d1, time.monotonic() + 3
+            while d2["t_gps_ns"] == d1["t_gps_ns"] and time.monotonic() < deadline:
+                time.sleep(0.005)
                 d2 = codec.decode_input_registers(c.read_input_registers(0, count=INPUT_REGISTER_COUNT).registers)
-                if d2["t_gps_ns"] > d1["t_gps_ns"]:
-                    break
         assert d2["t_gps_ns"] > d1["t_gps_ns"] > 0 and d2["fix_type"] == 4
         assert abs(d2["dynamic_m"]) <= 0.0121 and d2["mode1_freq_hz"] == pytest.approx(2.04, rel=1e-6)
     finally:

@@ -479,3 +479,31 @@ def test_config_errors_name_the_key(cfg, needle):
 def test_config_defaults_are_safe():
     c = ModbusConfig.from_dict({})
     assert c.tcp.bind == "127.0.0.1" and c.tcp.port == 5020 and not c.allow_writes and not c.rtu.enabled
+
+
+def test_pipelined_requests_in_one_segment_are_all_answered_in_order(make_export):
+    ex = make_export()
+    with raw_connect(ex) as s:
+        frames = [mbap(tid, struct.pack(">BHH", fc, 0, n))
+                  for tid, (fc, n) in enumerate([(4, 4), (2, 4), (3, 2), (4, 200), (4, INPUT_REGISTER_COUNT)], 1)]
+        s.sendall(b"".join(frames))
+        answers = []
+        for _ in frames:
+            tid, _pid, length, _unit = struct.unpack(">HHHB", recv_exact(s, 7))
+            answers.append((tid, recv_exact(s, length - 1)[:2]))
+    assert [a[0] for a in answers] == [1, 2, 3, 4, 5]
+    assert [a[1][0] for a in answers] == [4, 2, 3, 0x84, 4] and answers[3][1] == b"\x84\x03"
+
+
+@pytest.mark.parametrize("pdu,code", [
+    (struct.pack(">BHHB", 16, 0, 2, 4) + b"\x00" * 4, None),
+    (struct.pack(">BHHB", 16, 0, 2, 3) + b"\x00" * 3, 3),      # byte count != 2 * quantity
+    (struct.pack(">BHHB", 16, 0, 2, 4) + b"\x00" * 3, 3),      # fewer bytes than announced
+    (struct.pack(">BHHB", 16, 0, 124, 248) + b"\x00" * 248, 3),
+    (struct.pack(">BHHB", 16, 8, 4, 8) + b"\x00" * 8, 2),
+    (struct.pack(">BHH", 6, HOLDING_REGISTER_COUNT, 1), 2),
+    (struct.pack(">BHH", 2, 0, 2001), 3),
+    (b"", 1),
+])
+def test_write_request_checks_when_writes_are_enabled(pdu, code):
+    assert check_request_pdu(pdu, writes_enabled=True) == code
