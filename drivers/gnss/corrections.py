@@ -220,6 +220,7 @@ class NtripSource:
         self._queue: queue.Queue = queue.Queue()
         self._stop = threading.Event()
         self._coords: dict | None = None
+        self._last_body = None
         self._lock = threading.Lock()
         self.client = GNSSNTRIPClient(app=self, retries=1_000_000, retryinterval=2,
                                       timeout=10, verbosity=0)
@@ -259,6 +260,14 @@ class NtripSource:
             item = self._queue.get(timeout=self.timeout_s)
         except queue.Empty:
             return 0
+        # pygnssutils keeps the bytes that came in the same read as the HTTP
+        # response header as the "response body" and never streams them: they
+        # are the first RTCM3 frames of the connection, older than anything queued.
+        body = self.client.response_body
+        if isinstance(body, (bytes, bytearray)) and body and body is not self._last_body:
+            self._last_body = body
+            if self.client.is_gnssdata:
+                n += self.fwd.feed(bytes(body))
         while True:
             raw = item[0] if isinstance(item, tuple) else item
             if isinstance(raw, (bytes, bytearray)):

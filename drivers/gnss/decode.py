@@ -268,6 +268,10 @@ class Framer:
             log.debug("NMEA sentence not parsed: %s", err)
             self._take(n)
             return True
+        if msg is None:  # pynmeagps returns None for a line it cannot read (no checksum field)
+            self.counters.parse_errors += 1
+            self._take(n)
+            return True
         raw = self._take(n)
         self.counters.frames_nmea += 1
         if getattr(msg, "_defsource", None) == DEF_UNKN:
