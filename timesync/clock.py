@@ -1,0 +1,399 @@
+"""PPS-disciplined model of the host's CLOCK_MONOTONIC against GPS time.
+
+Inputs (plain integers, host monotonic ns as gpiod and the serial reads stamp
+them):
+
+* ``add_edge(t_mono_ns)`` - a PPS edge (1 pulse per second, on the GPS second);
+* ``add_time_pulse(t_mono_ns, t_gps_pulse_ns)`` - UBX TIM-TP, read at
+  ``t_mono_ns``, describing the *next* pulse;
+* ``add_epoch(t_mono_ns, t_gps_ns)`` - a navigation/time epoch (NAV-PVT,
+  NAV-TIMEGPS, ZDA converted to GPS by the caller) read at ``t_mono_ns``.
+
+Model. Pulse ``n`` (an integer count of seconds) is seen at host time
+``m_n = m_ref + phase + (n - n_ref) (1e9 + d)`` with ``d`` the host's rate
+error in ns per GPS second (``d / 1e3`` ppm). A two-state Kalman filter
+tracks ``[phase, d]``::
+
+    x_{k+j} = F x_k + w,  F = [[1, j], [0, 1]]
+    Q(j) = q_d [[j^3/3, j^2/2], [j^2/2, j]] + q_p [[j, 0], [0, 0]]
+    m = [1 0] x + v,  v ~ N(0, jitter^2)
+
+with ``j`` the number of seconds since the last accepted pulse (a missed pulse
+is just ``j = 2``). The GPS second of pulse ``n`` is ``n + K``; each receiver
+label votes for ``K`` and the most common vote over the last labels wins, so a
+single mislabelled second (a receiver glitch, a UTC-derived label with a stale
+leap count) is outvoted and counted, never followed.
+
+Labels. An epoch ``E`` read at ``r`` is matched to the latest pulse at or
+before ``r - (E mod 1 s)`` (plus 1 ms tolerance): messages arrive after their
+epoch, by up to (not including) one second. TIM-TP is sent just after a pulse
+and names the next one, so it labels the pulse before it:
+``add_time_pulse(r, T)`` is ``add_epoch(r, T - 1 s)``. GPS time has no leap
+seconds, so a UTC leap second changes nothing here.
+
+Edges are host monotonic: a step of the host's realtime clock (NTP, an RTC
+set) does not move them. A timestamp going backwards is refused; a phase step
+(edges consistently far from the prediction, as realtime-stamped edges would
+show) rebuilds the model after ``relock_after`` consistent edges.
+
+Without PPS the clock falls back on the message read times: the newest
+labels' lower latency envelope, shifted by the message latency calibrated
+while PPS was locked (or the declared ``message_latency_ns``), with the
+declared ``message_sigma_ns`` (or the calibrated spread) as uncertainty.
+
+Not thread-safe: one thread feeds it and asks it.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+from .errors import TimeSyncError
+from .types import NS_PER_S, ClockState, ClockStatus, GpsTime, TimeSource
+
+_LABEL_TOL_NS = 1_000_000  # a message cannot be read within 1 ms of its epoch
+_MSG_SIGMA_FLOOR_NS = 1_000_000.0  # message read times are never trusted below 1 ms
+
+
+def _as_int(name: str, value) -> int:
+    if isinstance(value, (bool, float)) or not isinstance(value, (int, np.integer)):
+        raise TimeSyncError(f"{name} must be an integer number of nanoseconds, got {value!r}")
+    return int(value)
+
+
+class PpsClock:
+    """Host CLOCK_MONOTONIC to GPS time. See the module docstring for the model.
+
+    Parameters (nanoseconds unless named otherwise):
+
+    pps_sigma_ns: prior RMS jitter of the PPS timestamps (adapted from data).
+    min_gate_ns: an edge further than max(min_gate_ns, gate_sigmas * sigma)
+        from its prediction is rejected (a glitch or a latency spike).
+    lock_pulses: consecutive accepted edges (and two agreeing labels) to LOCK.
+    holdover_after_ns: no accepted edge for this long -> HOLDOVER.
+    max_holdover_sigma_ns: holdover ends (UNLOCKED) when the PPS model's sigma
+        passes this; conversions then use the messages if there are any.
+    freq_walk: random walk of the host's rate, ns/s per sqrt(s) (q_d = freq_walk^2).
+    max_freq_ppm: largest host rate error believed (the prior on the second edge).
+    relock_after: consecutive rejected but mutually consistent edges that
+        rebuild the model (a phase step).
+    label_votes: how many recent labels vote for the second.
+    message_latency_ns / message_sigma_ns: declared delay of receiver messages
+        after their epoch and its 1-sigma, for the no-PPS fallback until PPS
+        has calibrated them.
+    """
+
+    def __init__(self, *, pps_sigma_ns: float = 2_000.0, min_gate_ns: float = 20_000.0,
+                 gate_sigmas: float = 6.0, lock_pulses: int = 3,
+                 holdover_after_ns: int = 1_500_000_000, max_holdover_sigma_ns: float = 1_000_000.0,
+                 freq_walk: float = 10.0, phase_walk: float = 10.0, max_freq_ppm: float = 500.0,
+                 relock_after: int = 3, label_votes: int = 9,
+                 message_latency_ns: int = 0, message_sigma_ns: float = 100_000_000.0):
+        if lock_pulses < 2:
+            raise TimeSyncError(f"lock_pulses must be at least 2 (rate needs two pulses), got {lock_pulses}")
+        if min_gate_ns <= 0 or gate_sigmas <= 0 or pps_sigma_ns <= 0:
+            raise TimeSyncError("pps_sigma_ns, min_gate_ns and gate_sigmas must be positive")
+        self.pps_sigma_ns = float(pps_sigma_ns)
+        self.min_gate_ns = float(min_gate_ns)
+        self.gate_sigmas = float(gate_sigmas)
+        self.lock_pulses = int(lock_pulses)
+        self.holdover_after_ns = int(holdover_after_ns)
+        self.max_holdover_sigma_ns = float(max_holdover_sigma_ns)
+        self.q_d = float(freq_walk) ** 2
+        self.q_p = float(phase_walk) ** 2
+        self.max_freq_ppm = float(max_freq_ppm)
+        self.relock_after = int(relock_after)
+        self.message_latency_ns = int(message_latency_ns)
+        self.message_sigma_ns = float(message_sigma_ns)
+
+        # PPS model (None until the first edge)
+        self._m_ref: int | None = None  # host ns of the last accepted edge
+        self._n_ref = 0  # its pulse number
+        self._x = np.zeros(2)  # [phase relative to m_ref, d]
+        self._P = np.zeros((2, 2))
+        self._jitter2 = self.pps_sigma_ns ** 2
+        self._model_start_ns: int | None = None
+        self._consecutive = 0
+        self._was_locked = False
+        self._last_edge_ns: int | None = None  # last edge seen (accepted or not)
+        self._rejected: list[int] = []  # consecutive rejected edges, for relock
+
+        # labels: (read time minus the epoch's sub-second, GPS second)
+        self._labels: deque[tuple[int, int]] = deque(maxlen=int(label_votes))
+        self._msg: deque[tuple[int, int]] = deque(maxlen=64)  # (read t_mono_ns, epoch t_gps_ns)
+        self._K: int | None = None
+        self._lat: deque[float] = deque(maxlen=64)  # message latencies seen while locked
+        self._msg_latency = (float(self.message_latency_ns), self.message_sigma_ns)  # (floor, sigma)
+
+        self.edges_accepted = 0
+        self.edges_rejected = 0
+        self.pulses_missed = 0
+        self.labels_used = 0
+        self.labels_conflicting = 0
+        self.relocks = 0
+
+    # ------------------------------------------------------------------ edges
+    def add_edge(self, t_mono_ns: int) -> bool:
+        """Feed one PPS edge; True if accepted, False if rejected as a glitch."""
+        m = _as_int("PPS edge t_mono_ns", t_mono_ns)
+        if self._last_edge_ns is not None and m < self._last_edge_ns:
+            raise TimeSyncError(
+                f"PPS edge t_mono_ns={m} is before the previous edge {self._last_edge_ns}: "
+                "edges must be CLOCK_MONOTONIC timestamps in order")
+        self._last_edge_ns = m
+        if self._m_ref is None:
+            self._start(m)
+            return True
+        j, nu, S = self._innovation(m)
+        gate = max(self.min_gate_ns, self.gate_sigmas * math.sqrt(S))
+        if j <= 0 or abs(nu) > gate:
+            self.edges_rejected += 1
+            self._rejected.append(m)
+            if len(self._rejected) >= self.relock_after and self._consistent(self._rejected[-self.relock_after:]):
+                self.relocks += 1
+                pending = self._rejected[-self.relock_after:]
+                self._start(pending[0])
+                for e in pending[1:]:
+                    self._accept(e, *self._innovation(e))
+            return False
+        self._rejected.clear()
+        self._accept(m, j, nu, S)
+        return True
+
+    def _start(self, m: int) -> None:
+        self._m_ref = m
+        self._n_ref = 0
+        self._x = np.zeros(2)
+        self._P = np.diag([self._jitter2, (self.max_freq_ppm * 1e3) ** 2])
+        self._model_start_ns = m
+        self._consecutive = 1
+        self._K = None
+        self._was_locked = False
+        self._rejected.clear()
+        self.edges_accepted += 1
+        self._revote()
+
+    def _predict(self, j: float) -> tuple[np.ndarray, np.ndarray]:
+        """State and covariance propagated j seconds from the reference pulse."""
+        F = np.array([[1.0, j], [0.0, 1.0]])
+        a = abs(j)
+        Q = self.q_d * np.array([[a ** 3 / 3, a * a / 2], [a * a / 2, a]])
+        Q[0, 0] += self.q_p * a
+        x = F @ self._x
+        return x, F @ self._P @ F.T + Q
+
+    def _innovation(self, m: int) -> tuple[int, float, float]:
+        per = NS_PER_S + self._x[1]
+        j = int(round((m - self._m_ref - self._x[0]) / per))
+        x, P = self._predict(j)
+        pred = self._x[0] + j * per  # relative to m_ref
+        return j, float((m - self._m_ref) - pred), float(P[0, 0] + self._jitter2)
+
+    def _accept(self, m: int, j: int, nu: float, S: float) -> None:
+        x, P = self._predict(j)
+        x[0] += j * NS_PER_S
+        Kg = P[:, 0] / S
+        x = x + Kg * nu
+        # Joseph form keeps P symmetric and positive
+        IKH = np.eye(2) - np.outer(Kg, [1.0, 0.0])
+        P = IKH @ P @ IKH.T + np.outer(Kg, Kg) * self._jitter2
+        self._x = np.array([x[0] - (m - self._m_ref), x[1]])  # re-reference to this edge
+        self._P = P
+        self._m_ref = m
+        self._n_ref += j
+        self.pulses_missed += max(0, j - 1)
+        self.edges_accepted += 1
+        self._consecutive += 1
+        self._note_lock()
+        if self._consecutive >= 3:
+            # innovation variance minus what the model predicted it to be
+            self._jitter2 = 0.9 * self._jitter2 + 0.1 * max(nu * nu - (S - self._jitter2), 1e4)
+        self._revote()
+
+    def _note_lock(self) -> None:
+        if self._consecutive >= self.lock_pulses and self._K is not None:
+            self._was_locked = True
+
+    def _consistent(self, edges: list[int]) -> bool:
+        """Edges spaced by whole seconds within the host rate and jitter bounds."""
+        for a, b in zip(edges, edges[1:]):
+            k = round((b - a) / NS_PER_S)
+            if k < 1 or abs((b - a) - k * NS_PER_S) > k * self.max_freq_ppm * 1e3 + 3 * self.min_gate_ns:
+                return False
+        return True
+
+    # ----------------------------------------------------------------- labels
+    def add_epoch(self, t_mono_ns: int, t_gps_ns: int) -> None:
+        """A receiver epoch ``t_gps_ns`` (GPS time, no leap seconds) read at host ``t_mono_ns``."""
+        r = _as_int("label t_mono_ns", t_mono_ns)
+        e = _as_int("label t_gps_ns", t_gps_ns)
+        if e < 0:
+            raise TimeSyncError(f"label t_gps_ns={e} is before the GPS epoch")
+        sec, frac = divmod(e, NS_PER_S)
+        self._labels.append((r - frac, sec))
+        self._msg.append((r, e))
+        self.labels_used += 1
+        self._revote(newest=True)
+        if self._K is not None and self._pps_state(r) is ClockState.LOCKED:
+            # calibrate the message delay after its epoch, for the no-PPS fallback
+            self._lat.append(float(self._pps_gps(r)[0] - e))
+            if len(self._lat) >= 4:
+                lat = np.asarray(self._lat)
+                floor = float(lat.min())
+                self._msg_latency = (floor, max(float(np.percentile(lat, 95)) - floor, _MSG_SIGMA_FLOOR_NS))
+
+    def add_time_pulse(self, t_mono_ns: int, t_gps_pulse_ns: int) -> None:
+        """UBX TIM-TP read at ``t_mono_ns`` describing the next pulse at ``t_gps_pulse_ns``."""
+        p = _as_int("TIM-TP t_gps_pulse_ns", t_gps_pulse_ns)
+        # TIM-TP goes out just after a pulse and names the next: it labels the one before
+        self.add_epoch(t_mono_ns, p - NS_PER_S)
+
+    def _pulse_of_label(self, r: int) -> int:
+        per = NS_PER_S + self._x[1]
+        return self._n_ref + math.floor((r + _LABEL_TOL_NS - self._m_ref - self._x[0]) / per)
+
+    def _revote(self, newest: bool = False) -> None:
+        if self._m_ref is None:
+            return
+        votes: dict[int, int] = {}
+        last = None
+        for r, sec in self._labels:
+            if r < self._model_start_ns - NS_PER_S:
+                continue  # before this model: its pulse numbers mean nothing now
+            last = sec - self._pulse_of_label(r)
+            votes[last] = votes.get(last, 0) + 1
+        if not votes:
+            self._K = None
+            return
+        best = max(votes.items(), key=lambda kv: (kv[1], kv[0] == self._K))
+        if best[1] >= 2:  # two agreeing labels at least: one receiver glitch cannot set the second
+            self._K = best[0]
+        self._note_lock()
+        if newest and self._K is not None and last is not None and last != self._K:
+            self.labels_conflicting += 1
+
+    # ------------------------------------------------------------- conversion
+    def _pps_gps(self, t: int) -> tuple[int, float]:
+        """GPS ns and sigma from the PPS model (requires a model and K)."""
+        per = NS_PER_S + self._x[1]
+        j = (t - self._m_ref - self._x[0]) / per  # seconds since the reference pulse
+        frac_ns = (t - self._m_ref - self._x[0]) * (NS_PER_S / per)
+        t_gps = (self._n_ref + self._K) * NS_PER_S + int(round(frac_ns))
+        return t_gps, self._pps_sigma(j)
+
+    def _pps_sigma(self, j: float) -> float:
+        """1-sigma of the PPS model j seconds from its reference pulse (F P F' + Q, phase term)."""
+        P = self._P
+        a = abs(j)
+        var = (P[0, 0] + 2.0 * j * P[0, 1] + j * j * P[1, 1]
+               + self.q_d * a * a * a / 3.0 + self.q_p * a)
+        return math.sqrt(var) if var > 0.0 else 0.0
+
+    def _pps_state(self, t: int) -> ClockState:
+        if self._m_ref is None:
+            return ClockState.UNLOCKED
+        age = t - self._m_ref
+        if age <= self.holdover_after_ns:
+            if self._consecutive >= self.lock_pulses and self._K is not None:
+                return ClockState.LOCKED
+            return ClockState.LOCKING
+        if self._was_locked:
+            if self._pps_gps(t)[1] <= self.max_holdover_sigma_ns:
+                return ClockState.HOLDOVER
+            return ClockState.UNLOCKED
+        return ClockState.UNLOCKED if age > 2 * self.holdover_after_ns else ClockState.LOCKING
+
+    def _msg_gps(self, t: int) -> tuple[int, float] | None:
+        if not self._msg:
+            return None
+        per_scale = 1.0
+        if self._m_ref is not None and self._consecutive >= 2:
+            per_scale = NS_PER_S / (NS_PER_S + self._x[1])
+        # lower latency envelope: each message bounds GPS(t) from below
+        best = max(e + (t - r) * per_scale for r, e in self._msg)
+        latency, sigma = self._msg_latency
+        # the rate error between the newest message and t adds to the declared spread
+        freq_sigma_ns_per_s = 1e3 if per_scale != 1.0 else self.max_freq_ppm * 1e3
+        sigma += abs(t - self._msg[-1][0]) / NS_PER_S * freq_sigma_ns_per_s
+        return int(round(best + latency)), sigma
+
+    def to_gps_ns(self, t_mono_ns: int) -> GpsTime:
+        """GPS time of a host monotonic instant, with its 1-sigma and what it rests on.
+
+        Raises :class:`TimeSyncError` when nothing is known yet (no labelled
+        PPS model and no receiver message); check ``status(t).source``.
+        """
+        t = _as_int("t_mono_ns", t_mono_ns)
+        g = self._convert(t)
+        if g is None:
+            raise TimeSyncError(f"no GPS time for t_mono_ns={t}: no labelled PPS and no receiver message yet")
+        return g
+
+    def _convert(self, t: int) -> GpsTime | None:
+        state = self._pps_state(t)
+        pps = self._pps_gps(t) if (self._m_ref is not None and self._K is not None) else None
+        if pps is not None and pps[1] <= _MSG_SIGMA_FLOOR_NS:
+            return GpsTime(pps[0], pps[1], state, TimeSource.PPS)  # messages cannot beat it
+        msg = self._msg_gps(t)
+        # whichever is better: PPS in lock and holdover, messages once holdover has run out
+        if pps is not None and (msg is None or pps[1] <= msg[1]):
+            return GpsTime(pps[0], pps[1], state, TimeSource.PPS)
+        if msg is not None:
+            return GpsTime(msg[0], msg[1], state, TimeSource.MESSAGES)
+        return None
+
+    def to_gps_ns_array(self, t_mono_ns: np.ndarray) -> tuple[np.ndarray, float, TimeSource]:
+        """Vectorised :meth:`to_gps_ns`: (t_gps_ns int64 array, largest sigma_ns, source).
+
+        All instants use the model chosen at the newest one (meant for
+        instants within seconds of each other, such as one batch); raises like
+        :meth:`to_gps_ns` when nothing is known.
+        """
+        t = np.asarray(t_mono_ns, dtype=np.int64)
+        if t.size == 0:
+            return np.empty(0, np.int64), 0.0, TimeSource.NONE
+        t_lo, t_hi = int(t.min()), int(t.max())
+        g, slope = self.affine_at(t_hi)
+        out = g.t_gps_ns + np.rint((t - t_hi) * slope).astype(np.int64)
+        sigma = g.sigma_ns
+        if g.source is TimeSource.PPS and t_lo != t_hi:
+            per = NS_PER_S + self._x[1]
+            sigma = max(sigma, self._pps_sigma((t_lo - self._m_ref - self._x[0]) / per))
+        return out, sigma, g.source
+
+    def affine_at(self, t_mono_ns: int) -> tuple[GpsTime, float]:
+        """:meth:`to_gps_ns` at one instant and the model's slope there (GPS ns per host ns).
+
+        Near ``t_mono_ns`` GPS time is ``t_gps_ns + (t - t_mono_ns) * slope``;
+        vectorised callers build whole batches from it.
+        """
+        g = self.to_gps_ns(t_mono_ns)
+        if g.source is TimeSource.PPS or (self._m_ref is not None and self._consecutive >= 2):
+            return g, NS_PER_S / (NS_PER_S + self._x[1])
+        return g, 1.0
+
+    @property
+    def freq_ppm(self) -> float | None:
+        """Host clock rate error against GPS, ppm (+: the host runs fast); None before two pulses."""
+        if self._m_ref is None or self._consecutive < 2:
+            return None
+        return float(self._x[1] / 1e3)
+
+    def status(self, t_mono_ns: int) -> ClockStatus:
+        """The model as of host ``t_mono_ns`` (state, offset, rate error, jitter, counters)."""
+        t = _as_int("t_mono_ns", t_mono_ns)
+        g = self._convert(t)
+        return ClockStatus(
+            t_mono_ns=t, state=self._pps_state(t),
+            source=g.source if g else TimeSource.NONE,
+            offset_ns=(g.t_gps_ns - t) if g else None,
+            freq_ppm=self.freq_ppm,
+            jitter_ns=math.sqrt(self._jitter2) if self.edges_accepted >= 4 else None,
+            sigma_ns=g.sigma_ns if g else math.inf,
+            edges_accepted=self.edges_accepted, edges_rejected=self.edges_rejected,
+            pulses_missed=self.pulses_missed, labels_used=self.labels_used,
+            labels_conflicting=self.labels_conflicting, relocks=self.relocks,
+            message_latency_ns=float(min(self._lat)) if self._lat else None,
+            last_edge_mono_ns=self._m_ref)

@@ -1,0 +1,507 @@
+"""GPS times for every accelerometer sample of FIFO batches that carry counts, not times.
+
+The sensor converts at its own rate (its oscillator off by a few %, drifting
+with temperature): sample ``i`` (counted from the first sample the host saw,
+lost samples included) is made at host time ``T(i) = T(i_a) + p (i - i_a)``
+over the last ``window_s``. The model lives in host-monotonic time and each
+sample is converted to GPS with the :class:`~timesync.clock.PpsClock`, so the
+sensor's rate against GPS is ``1e9 / p`` times the host's rate error.
+
+Phase from FIFO reads. A batch read between host ``s`` (``t_mono_start_ns``)
+and ``e`` (``t_mono_ns``) holds every sample made before the FIFO was latched,
+at an instant in ``[s, e]``; so the first sample *not* in it, index ``x``,
+was made after ``s``: ``T(x) > s``. Every batch gives that bound; the line is
+the upper hull of the points ``(x_b, s_b)`` at three quarters of the window
+(the linear-programming clock estimator of Moon, Skelly & Towsley, 1999),
+raised by the expected slack ``p / (N + 1)`` of N reads at uniformly spread
+phases. Scheduling and bus latency only make ``s`` earlier than the latch, so
+a late read (even by milliseconds) never pulls the line: the estimate rests
+on the reads with the least latency. It assumes the FIFO is latched at the
+start of the transaction (the count read first) and that the reads do not
+keep one phase against the sample clock (a read loop paced by the sensor's
+own FIFO interrupt would; use DRDY then).
+
+Phase from DRDY. When the DRDY/INT line is wired its edges (gpiod, a few us of
+jitter) are numbered by their spacing and fitted with a line over
+``drdy_window`` edges; batches tie the edge numbers to sample indices (the
+edge count at the read start, voted over batches).
+
+Gaps. Before each batch is given times, the model predicts how many samples
+the sensor had made by the read: more than were counted means a gap of
+exactly that many samples just before the batch (both parts lose the oldest
+entries on overrun), and later samples keep their own times. When a sample
+boundary lies inside the read window the count is ambiguous by one: an
+overrun batch is then held back one read, whose count settles it.
+
+Cost is per batch, not per sample (numpy for the times; the envelope refit
+runs at most once per ``refit_interval_ns``). Not thread-safe.
+"""
+from __future__ import annotations
+
+import bisect
+import math
+
+import numpy as np
+
+from .clock import PpsClock
+from .errors import TimeSyncError
+from .types import NS_PER_S, BatchTimes, Gap, PhaseSource, SampleClockStatus, TimeSource
+
+
+class _Ring:
+    """Append-only columns that keep the newest rows (amortised O(1) append)."""
+
+    def __init__(self, cap: int, ncol: int):
+        self.a = np.zeros((2 * cap, ncol))
+        self.cap = cap
+        self.n = 0
+
+    def append(self, row) -> None:
+        if self.n == len(self.a):
+            self.a[: self.cap] = self.a[self.n - self.cap: self.n]
+            self.n = self.cap
+        self.a[self.n] = row
+        self.n += 1
+
+    def extend(self, rows: np.ndarray) -> None:
+        if len(rows) >= self.cap:
+            rows = rows[-self.cap:]
+        if self.n + len(rows) > len(self.a):
+            keep = self.cap - len(rows)
+            self.a[:keep] = self.a[self.n - keep: self.n]
+            self.n = keep
+        self.a[self.n: self.n + len(rows)] = rows
+        self.n += len(rows)
+
+    def view(self) -> np.ndarray:
+        return self.a[: self.n]
+
+
+def _hull_line(X: np.ndarray, r: np.ndarray, xq: float) -> tuple[float, float]:
+    """Upper hull of points (X, r) at xq: the line (value at xq, slope) above all points.
+
+    Walks hull vertices from the highest point toward xq; each step is one
+    vectorised pass, and a near-flat cloud has few vertices.
+    """
+    b = int(np.argmax(r))
+    for _ in range(64):
+        if X[b] <= xq:
+            m = X > X[b]
+            if not m.any():
+                return float(r[b]), 0.0
+            idx = np.flatnonzero(m)
+            sl = (r[idx] - r[b]) / (X[idx] - X[b])
+            c = int(idx[np.argmax(sl)])
+            if X[c] >= xq:
+                s = float((r[c] - r[b]) / (X[c] - X[b]))
+                return float(r[b] + s * (xq - X[b])), s
+        else:
+            m = X < X[b]
+            if not m.any():
+                return float(r[b]), 0.0
+            idx = np.flatnonzero(m)
+            sl = (r[b] - r[idx]) / (X[b] - X[idx])
+            c = int(idx[np.argmin(sl)])
+            if X[c] <= xq:
+                s = float((r[b] - r[c]) / (X[b] - X[c]))
+                return float(r[b] + s * (xq - X[b])), s
+        b = c
+    return float(r[b]), 0.0
+
+
+class SampleClock:
+    """Per-sample times for FIFO batches of one accelerometer.
+
+    odr_hz: the configured (nominal) output data rate.
+    clock: the PPS clock converting host monotonic to GPS.
+    max_rate_error: largest believed oscillator error (fraction; 0.05 = 5 %).
+    window_s: history the sample-clock line is fitted over.
+    fifo_sigma_ns: declared 1-sigma of a FIFO-phase sample time (latch
+        latency the envelope cannot see).
+    drdy_delay_ns: DRDY edge after the conversion instant (subtracted).
+    drdy_window: edges in the DRDY line fit.
+    drdy_stale_ns: DRDY edges older than this are not used (the line fell silent).
+    latch_window_ns: the FIFO count is latched at most this long after
+        ``t_mono_start_ns`` (used only to count a gap).
+    max_hold_reads: reads an ambiguous overrun batch may be held for.
+    """
+
+    def __init__(self, odr_hz: float, clock: PpsClock, *, max_rate_error: float = 0.05,
+                 window_s: float = 60.0, fifo_sigma_ns: float = 60_000.0,
+                 drdy_delay_ns: int = 0, drdy_window: int = 256,
+                 drdy_stale_ns: int = 2 * NS_PER_S, refit_interval_ns: int = 2 * NS_PER_S,
+                 latch_window_ns: int = 500_000, max_hold_reads: int = 8):
+        if not (odr_hz > 0 and math.isfinite(odr_hz)):
+            raise TimeSyncError(f"odr_hz must be a positive rate, got {odr_hz!r}")
+        if not 0 < max_rate_error < 0.5:
+            raise TimeSyncError(f"max_rate_error must be in (0, 0.5), got {max_rate_error!r}")
+        self.odr_hz = float(odr_hz)
+        self.clock = clock
+        self.max_rate_error = float(max_rate_error)
+        self.window_ns = int(window_s * NS_PER_S)
+        self.fifo_sigma_ns = float(fifo_sigma_ns)
+        self.drdy_delay_ns = int(drdy_delay_ns)
+        self.drdy_window = int(drdy_window)
+        self.drdy_stale_ns = int(drdy_stale_ns)
+        self.refit_interval_ns = int(refit_interval_ns)
+        self.latch_window_ns = int(latch_window_ns)
+        self.max_hold_reads = int(max_hold_reads)
+
+        self._p_nom = NS_PER_S / self.odr_hz
+        self._base: int | None = None  # host ns all float times are relative to
+        self._next = 0  # index of the next sample expected
+        self._held: list[tuple] = []  # an ambiguous overrun batch and the reads after it
+        self._cands: set[int] = set()  # its possible gap sizes
+        self._last_s: int | None = None
+        self._failed = False  # a failed read since the last batch
+        # FIFO envelope: rows (x, s - base, e - base)
+        self._px: list[int] = []  # per read: first sample index not latched
+        self._ps: list[int] = []  # per read: t_mono_start_ns - base
+        self._fit_at: int | None = None
+        # the line T(i) = base + A + p (i - i_a)
+        self._i_a = 0
+        self._A = 0.0
+        self._p = self._p_nom
+        self._fifo_locked = False
+        self._fifo_sigma = self._p_nom
+        # DRDY
+        self._drdy = _Ring(max(self.drdy_window, 16), 2)  # (edge number, t - base)
+        self._drdy_last_ns: int | None = None
+        self._drdy_k = 0
+        self._drdy_fit: tuple[float, float, float, float] | None = None  # (k0, t0, p, sigma)
+        self._drdy_fit_n = 0
+        self._drdy_off_votes: dict[int, int] = {}
+        self._drdy_off: int | None = None
+
+        self._ar = np.arange(4096, dtype=np.float64)  # sample offsets within a batch
+        self.samples = 0
+        self.gap_samples = 0
+        self.gaps = 0
+        self.batches = 0
+        self.ambiguous_held = 0
+        self.drdy_edges = 0
+        self.inconsistent = 0
+
+    # ------------------------------------------------------------------ DRDY
+    def add_drdy(self, t_mono_ns) -> None:
+        """DRDY/INT rising edges (host monotonic ns, gpiod), one int or an array, in order."""
+        t = np.atleast_1d(np.asarray(t_mono_ns))
+        if t.size == 0:
+            return
+        if not np.issubdtype(t.dtype, np.integer):
+            raise TimeSyncError(f"DRDY t_mono_ns must be integer nanoseconds, got dtype {t.dtype}")
+        t = t.astype(np.int64)
+        if np.any(np.diff(t) < 0) or (self._drdy_last_ns is not None and t[0] < self._drdy_last_ns):
+            raise TimeSyncError("DRDY edges must be CLOCK_MONOTONIC timestamps in order")
+        if self._base is None:
+            self._base = int(t[0])
+        p = self._drdy_fit[2] if self._drdy_fit else self._p
+        prev = self._drdy_last_ns
+        if prev is None or t[0] - prev > self.drdy_stale_ns:
+            # first edge, or the line fell silent: number afresh, far from the old numbers
+            if prev is not None:
+                self._drdy_k += 1_000_000_000
+                self._drdy_off_votes.clear()
+                self._drdy_off = None
+                self._drdy_fit = None
+            steps = np.concatenate(([0], np.rint(np.diff(t) / p).astype(np.int64)))
+            keep = steps > 0
+            keep[0] = True
+        else:
+            steps = np.rint(np.diff(np.concatenate(([prev], t))) / p).astype(np.int64)
+            keep = steps > 0
+        # an edge less than half a period after the previous one is a glitch: dropped
+        k = self._drdy_k + np.cumsum(steps)
+        t, k = t[keep], k[keep]
+        if t.size == 0:
+            return
+        self._drdy_k = int(k[-1])
+        self._drdy_last_ns = int(t[-1])
+        self._drdy.extend(np.column_stack((k.astype(np.float64), (t - self._base).astype(np.float64))))
+        self.drdy_edges += int(t.size)
+
+    def _fit_drdy(self) -> None:
+        v = self._drdy.view()
+        k0 = v[-1, 0]
+        v = v[v[:, 0] > k0 - self.drdy_window]
+        v = v[v[:, 0] >= v[-1, 0] - 1e8]  # never across a restart of the numbering
+        if len(v) < 8:
+            self._drdy_fit = None
+            return
+        kk = v[:, 0] - k0
+        km = kk.mean()
+        tm = v[:, 1].mean()
+        dk = kk - km
+        p = float((dk * (v[:, 1] - tm)).sum() / (dk * dk).sum())
+        res = v[:, 1] - (tm + p * dk)
+        # robust second pass: an edge delayed by a latency spike is left out
+        sd = max(float(np.std(res)), 100.0)
+        good = np.abs(res) < 4 * sd + 1_000.0
+        if good.sum() >= 8 and not good.all():
+            kk, tt = kk[good], v[good, 1]
+            km, tm = kk.mean(), tt.mean()
+            dk = kk - km
+            p = float((dk * (tt - tm)).sum() / (dk * dk).sum())
+            res = tt - (tm + p * dk)
+        sigma = max(float(np.std(res)) / math.sqrt(len(res)) * 2.0, 200.0)
+        # (edge number, time rel base) at the newest edge, period, phase sigma
+        self._drdy_fit = (float(k0), float(tm - p * km), p, sigma)
+        self._drdy_fit_n = self._drdy.n
+
+    def _drdy_live(self, s: int) -> bool:
+        return self._drdy_last_ns is not None and s - self._drdy_last_ns <= self.drdy_stale_ns
+
+    # ------------------------------------------------------------------- line
+    def _line_T(self, i: float) -> float:
+        """Host time (relative to base) of sample index i on the current line."""
+        if self._drdy_fit is not None and self._drdy_off is not None:
+            k0, t0, p, _ = self._drdy_fit
+            return t0 + p * (i - self._drdy_off - k0) - self.drdy_delay_ns
+        return self._A + self._p * (i - self._i_a)
+
+    def _period(self) -> float:
+        if self._drdy_fit is not None and self._drdy_off is not None:
+            return self._drdy_fit[2]
+        return self._p
+
+    def _phase(self) -> tuple[PhaseSource, float]:
+        if self._drdy_fit is not None and self._drdy_off is not None:
+            return PhaseSource.DRDY, self._drdy_fit[3]
+        if self._fifo_locked:
+            return PhaseSource.FIFO, self._fifo_sigma
+        return PhaseSource.NOMINAL, self._p_nom
+
+    def _refit_fifo(self, s_rel: float) -> None:
+        start = bisect.bisect_left(self._ps, s_rel - self.window_ns)
+        if start > 256:  # forget reads older than the window
+            del self._px[:start], self._ps[:start]
+            start = 0
+        xs = np.asarray(self._px[start:], dtype=np.float64)
+        ys = np.asarray(self._ps[start:], dtype=np.float64)
+        n_pts = len(xs)
+        if n_pts < 2:
+            return
+        X = xs - xs[-1]
+        span_ns = ys[-1] - ys[0]
+        p0 = self._p
+        r = ys - p0 * X
+        if span_ns >= 2 * NS_PER_S and n_pts >= 8:
+            # rate: the hull edge over the window's middle (its end edges are short and noisy)
+            xq = X[0] + 0.5 * (X[-1] - X[0])
+            _, slope = _hull_line(X, r, xq)
+            p = p0 + slope
+            if abs(p / self._p_nom - 1.0) > self.max_rate_error:
+                p, slope = p0, 0.0  # a line implying an impossible rate: keep the old one
+            # phase: the tightest read of the newer half with that rate, raised by the
+            # expected slack of h reads at spread phases
+            h = n_pts // 2
+            A = float((r[h:] - slope * X[h:]).max()) + p / (n_pts - h + 1)
+            self._fifo_locked = span_ns >= 10 * NS_PER_S and n_pts >= 32
+            self._fifo_sigma = math.hypot(self.fifo_sigma_ns, 3.0 * p / (n_pts - h + 1))
+        else:
+            p = p0
+            A = float(r.max()) + 0.5 * p
+        self._i_a = self._px[-1]
+        self._A, self._p = A, p
+
+    # ----------------------------------------------------------------- batches
+    def add_batch(self, n_samples: int, t_mono_start_ns: int, t_mono_ns: int, *,
+                  overrun: bool = False, dropped_sets: int = 0) -> list[BatchTimes]:
+        """One FIFO drain: ``n_samples`` read between host ``t_mono_start_ns`` and ``t_mono_ns``.
+
+        Returns the batches whose times are now final, oldest first: usually
+        this one; none when an overrun batch is held back to count its gap
+        exactly; two when a held batch is released.
+        """
+        if isinstance(n_samples, bool) or not isinstance(n_samples, (int, np.integer)) or n_samples < 0:
+            raise TimeSyncError(f"n_samples must be a count >= 0, got {n_samples!r}")
+        for name, v in (("t_mono_start_ns", t_mono_start_ns), ("t_mono_ns", t_mono_ns)):
+            if isinstance(v, (bool, float)) or not isinstance(v, (int, np.integer)):
+                raise TimeSyncError(f"{name} must be integer nanoseconds, got {v!r}")
+        s, e, n = int(t_mono_start_ns), int(t_mono_ns), int(n_samples)
+        if n > len(self._ar):
+            self._ar = np.arange(2 * n, dtype=np.float64)
+        if e < s:
+            raise TimeSyncError(f"FIFO read ends (t_mono_ns={e}) before it starts (t_mono_start_ns={s})")
+        last = self._last_s
+        if last is not None and s < last:
+            raise TimeSyncError(f"FIFO read at t_mono_start_ns={s} is before the previous read ({last})")
+        self._last_s = s
+        if self._base is None:
+            self._base = s
+        flagged = bool(overrun) or dropped_sets > 0 or self._failed
+        self._failed = False
+        self._update_models(s)
+        if self._held:
+            return self._add_while_held(n, s, e, flagged, bool(overrun))
+        counted = self._next + n
+        lo, hi = self._predict_count(s, e)
+        if not flagged:
+            # the FIFO loses nothing without latching its overrun bit: a count the line
+            # disagrees with means the line's phase is off, and this point corrects it
+            if lo is not None and not lo <= counted <= hi:
+                self.inconsistent += 1
+            return [self._emit(n, s, e, 0, True, False, False)]
+        if lo is None:  # no sample clock yet: the nominal rate's estimate
+            return [self._emit(n, s, e, self._rough_gap(s, n), False, True, bool(overrun))]
+        cands = set(range(max(0, lo - counted), max(0, hi - counted) + 1))
+        if len(cands) == 1:
+            return [self._emit(n, s, e, cands.pop(), True, True, bool(overrun))]
+        # a sample boundary near the latch: later reads settle the count
+        self._held = [(n, s, e, bool(overrun))]
+        self._cands = cands
+        self.ambiguous_held += 1
+        return []
+
+    def _add_while_held(self, n: int, s: int, e: int, flagged: bool, overrun: bool) -> list[BatchTimes]:
+        """Narrow the held gap's candidates with a new read; release when one is left."""
+        if not flagged:
+            lo, hi = self._predict_count(s, e)
+            before = self._next + sum(b[0] for b in self._held) + n
+            if lo is not None:
+                keep = {g for g in self._cands if lo <= before + g <= hi}
+                if keep:
+                    self._cands = keep
+            self._held.append((n, s, e, False))
+            if len(self._cands) > 1 and len(self._held) <= self.max_hold_reads:
+                return []
+            exact = len(self._cands) == 1
+        else:
+            self._held.append((n, s, e, overrun, "flagged"))
+            exact = False
+        # settled, or out of patience (then the middle candidate, marked inexact)
+        c = sorted(self._cands)
+        gap = c[len(c) // 2]
+        held, self._held = self._held, []
+        out = [self._emit(held[0][0], held[0][1], held[0][2], gap, exact, True, held[0][3])]
+        for b in held[1:]:
+            if len(b) == 5:  # a second overrun while holding: its count from the line
+                lo, hi = self._predict_count(b[1], b[2])
+                g = max(0, (lo + hi) // 2 - (self._next + b[0])) if lo is not None else 0
+                out.append(self._emit(b[0], b[1], b[2], g, False, True, b[3]))
+            else:
+                out.append(self._emit(b[0], b[1], b[2], 0, True, False, False))
+        return out
+
+    def add_failed_read(self, t_mono_start_ns: int, t_mono_ns: int) -> None:
+        """A FIFO read that failed (bus error): whatever it drained is lost.
+
+        The next batch is then checked against the sample clock and any
+        shortfall reported as a gap of that many samples.
+        """
+        if isinstance(t_mono_start_ns, (bool, float)) or isinstance(t_mono_ns, (bool, float)):
+            raise TimeSyncError("failed read times must be integer nanoseconds")
+        self._failed = True
+
+    def _rough_gap(self, s: int, n: int) -> int:
+        """Lost samples before the sample clock exists: from the nominal rate."""
+        if not self._ps:
+            return 0
+        prev_s = self._ps[-1] + self._base
+        made = round((s - prev_s) / self._p)
+        return max(0, made - n)
+
+    def _predict_count(self, s: int, e: int) -> tuple[int | None, int | None]:
+        """Range of 'first sample not latched' indices for a read in [s, e]."""
+        phase, sigma = self._phase()
+        if phase is PhaseSource.NOMINAL:
+            return None, None
+        p = self._period()
+        margin = 3.0 * sigma if phase is PhaseSource.DRDY else 1.0 * sigma
+        t0 = self._line_T(0.0)
+        # the FIFO is latched early in the transaction (the count is read first)
+        latest = min(e, s + self.latch_window_ns)
+        lo = math.floor((s - self._base - margin - t0) / p) + 1
+        hi = math.floor((latest - self._base + margin - t0) / p) + 1
+        return lo, hi
+
+    def _update_models(self, s: int) -> None:
+        s_rel = s - self._base
+        if self._drdy_live(s):
+            if self._drdy_fit is None or self._drdy.n - self._drdy_fit_n >= 64 or self._fit_at is None \
+                    or s - self._fit_at >= self.refit_interval_ns:
+                self._fit_drdy()
+        else:
+            self._drdy_fit = None
+            self._drdy_off = None
+        if self._ps and (self._fit_at is None or s - self._fit_at >= self.refit_interval_ns
+                            or not self._fifo_locked):
+            self._refit_fifo(s_rel)
+            self._fit_at = s
+
+    def _vote_drdy_offset(self, x: int, s: int, e: int) -> None:
+        """Tie DRDY edge numbers to sample indices: x is the first sample not latched."""
+        if self._drdy_fit is None:
+            return
+        k0, t0, p, sig = self._drdy_fit
+        ks = (s - self._base - t0) / p + k0  # fractional edge number at s
+        ke = (e - self._base - t0) / p + k0
+        margin = (3 * sig + 2_000) / p
+        if math.floor(ks - margin) != math.floor(ke + margin):
+            return  # an edge inside the read window: this read cannot tell
+        off = x - (math.floor(ks) + 1)
+        votes = self._drdy_off_votes
+        votes[off] = votes.get(off, 0) + 1
+        if len(votes) > 8:
+            for kk in sorted(votes, key=votes.get)[:-4]:
+                del votes[kk]
+        best = max(votes, key=votes.get)
+        if votes[best] >= 3:
+            self._drdy_off = best
+
+    def _emit(self, n: int, s: int, e: int, gap: int, exact: bool, flagged: bool,
+              overrun: bool) -> BatchTimes:
+        gaps: tuple[Gap, ...] = ()
+        first = self._next + gap
+        x = first + n
+        if gap > 0:
+            g_mono = int(round(self._base + self._line_T(float(self._next))))
+            gaps = (Gap(self._next, gap, self._gps_or_none(g_mono), "overrun" if overrun else
+                        ("dropped_sets" if flagged else "silent"), exact),)
+            self.gaps += 1
+            self.gap_samples += gap
+        self._next = x
+        self._px.append(x)
+        self._ps.append(s - self._base)
+        self._vote_drdy_offset(x, s, e)
+        phase, sigma = self._phase()
+        if phase is PhaseSource.DRDY:
+            k0, t0, p, _ = self._drdy_fit
+            rel0 = t0 + p * (first - self._drdy_off - k0) - self.drdy_delay_ns
+        else:
+            p = self._p
+            rel0 = self._A + p * (first - self._i_a)
+        # every time is affine in the sample index: one multiply-add per array
+        m0 = self._base + int(math.floor(rel0))
+        steps = (rel0 - math.floor(rel0)) + p * self._ar[:n]
+        t_mono = m0 + np.rint(steps).astype(np.int64)
+        t_gps, src, c_sigma = None, TimeSource.NONE, 0.0
+        if n:
+            try:
+                g, slope = self.clock.affine_at(m0)
+                t_gps = g.t_gps_ns + np.rint(steps * slope).astype(np.int64)
+                src, c_sigma = g.source, g.sigma_ns
+            except TimeSyncError:
+                t_gps = None
+        self.samples += n
+        self.batches += 1
+        ppm = self.clock.freq_ppm
+        rate = NS_PER_S / p * (1.0 + (ppm or 0.0) * 1e-6)
+        return BatchTimes(first, t_mono, t_gps, math.hypot(sigma, c_sigma), rate, phase, gaps, src)
+
+    def _gps_or_none(self, t_mono_ns: int) -> int | None:
+        try:
+            return self.clock.to_gps_ns(t_mono_ns).t_gps_ns
+        except TimeSyncError:
+            return None
+
+    # ------------------------------------------------------------------ status
+    def status(self) -> SampleClockStatus:
+        phase, sigma = self._phase()
+        p = self._period()
+        return SampleClockStatus(
+            phase_source=phase, rate_mono_hz=NS_PER_S / p,
+            rate_error_ppm=(self._p_nom / p - 1.0) * 1e6, sigma_ns=sigma,
+            samples=self.samples, gap_samples=self.gap_samples, gaps=self.gaps,
+            batches=self.batches, ambiguous_held=self.ambiguous_held,
+            drdy_edges=self.drdy_edges, inconsistent=self.inconsistent)
