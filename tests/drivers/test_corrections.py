@@ -79,6 +79,7 @@ def _serve_tcp(frames, ready, stop, ntrip=False, log=None):
                          b"Content-Type: gnss/data\r\nCache-Control: no-store\r\n\r\n"
                          + b"".join(frames[:2]))
             frames = frames[2:]
+            conn.settimeout(0.001)  # listen for GGA uploads between frames without stalling
         for f in frames:
             if stop.is_set():
                 break
