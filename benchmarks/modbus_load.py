@@ -151,7 +151,9 @@ def report(res: dict, producer: Producer | None, export, args) -> int:
         ok = ok and achieved >= 0.99 * args.rate_hz
     if export is not None:
         s = export.stats
-        print(f"  server            requests {s.requests}, exceptions {dict(s.exceptions) or 0}, "
+        limit = export.config.max_requests_per_s
+        print(f"  server            rate limit {limit:g} req/s" + (" (off)" if not limit else "")
+              + f", requests {s.requests}, exceptions {dict(s.exceptions) or 0}, "
               f"dropped frames {s.dropped_frames}")
         ok = ok and not s.exceptions
     print(f"  GIL switch        {sys.getswitchinterval() * 1e3:g} ms")
@@ -165,6 +167,8 @@ def main(argv=None) -> int:
     p.add_argument("--duration-s", type=float, default=10.0)
     p.add_argument("--max-requests", type=int, default=200_000, help="stop after this many requests in total")
     p.add_argument("--rate-hz", type=float, default=1000.0, help="producer snapshot rate")
+    p.add_argument("--max-requests-per-s", type=float,
+                   help="server rate limit (default: the server's default; 0 = unlimited, to measure capacity)")
     p.add_argument("--connect", help="HOST:PORT of a running server to load instead of starting one")
     p.add_argument("--switch-interval-ms", type=float,
                    help="sys.setswitchinterval for the server process (Python's default is 5 ms)")
@@ -188,7 +192,10 @@ def main(argv=None) -> int:
     from firmware_host.modbus_server import ModbusExport
 
     live = LiveState()
-    export = ModbusExport({"tcp": {"bind": "127.0.0.1", "port": 0}}, live)
+    cfg = {"tcp": {"bind": "127.0.0.1", "port": 0}}
+    if args.max_requests_per_s is not None:
+        cfg["max_requests_per_s"] = args.max_requests_per_s
+    export = ModbusExport(cfg, live)
     producer = Producer(live, SyntheticSource(rate_hz=args.rate_hz, evaluator=AlarmEvaluator(export.thresholds)),
                         args.rate_hz)
     export.start()

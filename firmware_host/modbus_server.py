@@ -21,7 +21,10 @@ decided by the corner cases:
   so the rest of the stream cannot be trusted. Other connections go on;
 - on RTU a frame for another unit id (or a broadcast) gets silence, as the
   bus requires; the TCP server answers any unit id (the spec's advice for
-  a device addressed by its IP address).
+  a device addressed by its IP address);
+- several requests in one TCP segment (pipelining) are all answered, in order;
+- answers are rate-limited over all connections (``max_requests_per_s``), so
+  a client polling flat out cannot starve the appliance's other threads.
 
 Thread model: the server runs on one asyncio loop, either the caller's
 (:meth:`ModbusExport.start_async`) or its own thread
@@ -38,6 +41,7 @@ import logging
 import os
 import struct
 import threading
+import time
 from collections import Counter
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -99,6 +103,10 @@ class ModbusConfig:
     rtu: RtuConfig = field(default_factory=RtuConfig)
     word_order: WordOrder = WordOrder.ABCD
     allow_writes: bool = False
+    # Answers per second over all connections (0 = unlimited). Requests
+    # beyond it wait, which bounds the server's share of the interpreter so
+    # a client polling flat out cannot starve the acquisition threads.
+    max_requests_per_s: float = 2000.0
     allowed_clients: tuple[str, ...] = ()       # IPs or CIDR networks; empty = anyone
     thresholds_file: str | None = None          # where written thresholds persist
     thresholds: Mapping[str, float] = field(default_factory=dict)  # initial values
@@ -129,12 +137,15 @@ class ModbusConfig:
             except ValueError:
                 raise ConfigError(f"{where}.allowed_clients: {c!r} is not an IP address or network") from None
         writes = d.get("allow_writes", False)
+        limit = d.get("max_requests_per_s", 2000.0)
+        _check(isinstance(limit, (int, float)) and not isinstance(limit, bool) and limit >= 0,
+               f"{where}.max_requests_per_s", limit, "a number >= 0 (0 = unlimited)")
         _check(isinstance(writes, bool), f"{where}.allow_writes", writes, "true or false")
         tfile = d.get("thresholds_file")
         _check(tfile is None or isinstance(tfile, (str, os.PathLike)), f"{where}.thresholds_file", tfile, "a path")
         th = d.get("thresholds", {}) or {}
         _check(isinstance(th, Mapping), f"{where}.thresholds", th, "a mapping of threshold name to value")
-        return cls(tcp=tcp, rtu=rtu, word_order=order, allow_writes=writes,
+        return cls(tcp=tcp, rtu=rtu, word_order=order, allow_writes=writes, max_requests_per_s=float(limit),
                    allowed_clients=tuple(str(c) for c in clients),
                    thresholds_file=None if tfile is None else os.fspath(tfile), thresholds=dict(th))
 
@@ -218,6 +229,29 @@ def _rtu_encode(unit: int, pdu: bytes) -> bytes:
 
 # ---- the server -------------------------------------------------------------
 
+class RateLimit:
+    """Token bucket of ``rate_per_s`` answers with a burst of a tenth of a second (not thread-safe: loop only).
+
+    :meth:`reserve` takes one token and returns how long the caller must
+    wait for it; waits are handed out in call order, so answers keep their order.
+    """
+
+    def __init__(self, rate_per_s: float, clock=time.monotonic) -> None:
+        self.rate = float(rate_per_s)
+        self.burst = max(1.0, self.rate / 10)
+        self.clock = clock
+        self.tokens = self.burst
+        self.t = clock()
+
+    def reserve(self) -> float:
+        if self.rate <= 0:
+            return 0.0
+        now = self.clock()
+        self.tokens = min(self.burst, self.tokens + (now - self.t) * self.rate) - 1.0
+        self.t = now
+        return 0.0 if self.tokens >= 0 else -self.tokens / self.rate
+
+
 @dataclass
 class ModbusStats:
     """Counters for supervision (read them from any thread; they are only incremented on the loop)."""
@@ -249,6 +283,7 @@ class ModbusExport:
         self.codec = RegisterCodec(self.config.word_order)
         self._networks = tuple(ipaddress.ip_network(c, strict=False) for c in self.config.allowed_clients)
         self.stats = ModbusStats()
+        self._limit = RateLimit(self.config.max_requests_per_s)
         self._decoder = DecodePDU(True)
         # Only the functions this device implements reach pymodbus' decoder
         # (the RTU framer uses it to find frame boundaries, too).
@@ -490,11 +525,13 @@ class _Handler(ServerRequestHandler):
             frame = _rtu_encode(unit, body)
         else:
             frame = struct.pack(">HHHB", tid, 0, len(body) + 1, unit) + body
-        # Queued behind the requests already scheduled, so that pipelined
-        # requests are answered in the order they came.
-        self.loop.call_soon(self._send_if_open, frame)
+        # A task like the requests already scheduled, so that pipelined
+        # requests are answered in the order they came (and rate-limited alike).
+        self.loop.create_task(self._send_exception(frame))
 
-    def _send_if_open(self, frame: bytes) -> None:
+    async def _send_exception(self, frame: bytes) -> None:
+        if wait_s := self.export._limit.reserve():
+            await asyncio.sleep(wait_s)
         if self.transport is not None:
             self.send(frame)
 
@@ -577,6 +614,8 @@ class _Handler(ServerRequestHandler):
         if self.serial and pdu.dev_id != self.export.config.rtu.unit_id:
             self.export.stats.other_unit_frames += 1   # found by pymodbus' frame hunting
             return
+        if wait_s := self.export._limit.reserve():
+            await asyncio.sleep(wait_s)
         try:
             response = await pdu.datastore_update(self.server.context, pdu.dev_id)
         except Exception:  # a datastore bug must cost one answer, not the server

@@ -26,7 +26,7 @@ from firmware_host.live_state import LiveSnapshot, LiveState
 from firmware_host.modbus_map import (
     DISCRETE_INPUT_COUNT, HOLDING_REGISTER_COUNT, INPUT_REGISTER_COUNT, POINT_BY_NAME, RegisterCodec,
 )
-from firmware_host.modbus_server import ModbusConfig, ModbusError, ModbusExport, check_request_pdu
+from firmware_host.modbus_server import ModbusConfig, ModbusError, ModbusExport, RateLimit, check_request_pdu
 
 HOST = "127.0.0.1"
 MBPOLL = shutil.which("mbpoll")
@@ -507,3 +507,25 @@ def test_pipelined_requests_in_one_segment_are_all_answered_in_order(make_export
 ])
 def test_write_request_checks_when_writes_are_enabled(pdu, code):
     assert check_request_pdu(pdu, writes_enabled=True) == code
+
+
+def test_rate_limit_spaces_answers_in_call_order():
+    now = [100.0]
+    lim = RateLimit(1000.0, clock=lambda: now[0])
+    assert [lim.reserve() for _ in range(100)] == [0.0] * 100          # the burst: a tenth of a second
+    waits = [lim.reserve() for _ in range(3)]
+    assert waits == pytest.approx([0.001, 0.002, 0.003])
+    now[0] += 1.0                                                        # idle time refills, up to the burst
+    assert lim.reserve() == 0.0 and lim.tokens == pytest.approx(99.0)
+    assert RateLimit(0).reserve() == 0.0                                 # 0 = unlimited
+
+
+def test_rate_limit_is_applied_by_the_server(make_export):
+    ex = make_export({"max_requests_per_s": 200})
+    with raw_connect(ex) as s:
+        t0 = time.monotonic()
+        for tid in range(60):                                            # 20 burst + 40 at 200/s = 0.2 s
+            read_ok(s, tid)
+        assert time.monotonic() - t0 >= 0.18
+    with pytest.raises(ConfigError, match="max_requests_per_s"):
+        ModbusConfig.from_dict({"max_requests_per_s": -1})
