@@ -153,6 +153,12 @@ class Framer:
         self._base += n
         return raw
 
+    def _unreadable(self, n: int) -> None:
+        """A frame whose checksum holds but which the library cannot read: dropped, counted."""
+        self.counters.parse_errors += 1
+        self._take(n)
+        self.counters.skipped_bytes += n
+
     def _reject(self, span: int, kind: str) -> None:
         """The frame at the front (claiming ``span`` bytes) is bad: count it once, skip its sync byte."""
         if self._base >= self._reject_end:  # not a false sync inside a frame already rejected
@@ -221,9 +227,8 @@ class Framer:
         except (ube.UBXMessageError, ube.UBXTypeError, ValueError, TypeError,
                 KeyError, IndexError, OverflowError) as err:
             # The checksum held, so this is a real frame the library cannot read.
-            self.counters.parse_errors += 1
             log.debug("UBX frame not parsed: %s", err)
-            self._take(n)
+            self._unreadable(n)
             return True
         raw = self._take(n)
         self.counters.frames_ubx += 1
@@ -259,18 +264,15 @@ class Framer:
             if "checksum" in str(err):
                 self._reject(n, "checksum")
             else:
-                self.counters.parse_errors += 1
-                self._take(n)
+                self._unreadable(n)
             return True
         except (nme.NMEAMessageError, nme.NMEATypeError, ValueError, TypeError,
                 KeyError, IndexError, UnicodeDecodeError) as err:
-            self.counters.parse_errors += 1
             log.debug("NMEA sentence not parsed: %s", err)
-            self._take(n)
+            self._unreadable(n)
             return True
         if msg is None:  # pynmeagps returns None for a line it cannot read (no checksum field)
-            self.counters.parse_errors += 1
-            self._take(n)
+            self._unreadable(n)
             return True
         raw = self._take(n)
         self.counters.frames_nmea += 1
@@ -299,14 +301,12 @@ class Framer:
             if "CRC" in str(err):
                 self._reject(n, "checksum")
             else:
-                self.counters.parse_errors += 1
-                self._take(n)
+                self._unreadable(n)
             return True
         except (rte.RTCMMessageError, rte.RTCMTypeError, ValueError, TypeError,
                 KeyError, IndexError) as err:
-            self.counters.parse_errors += 1
             log.debug("RTCM3 frame not parsed: %s", err)
-            self._take(n)
+            self._unreadable(n)
             return True
         raw = self._take(n)
         self.counters.frames_rtcm += 1

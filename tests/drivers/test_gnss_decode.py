@@ -313,3 +313,31 @@ def test_raw_bytes_pass_through_exactly():
         raws += [v for v in dec.feed(data[i:i + 333], i) if isinstance(v, RawBytes)]
     assert b"".join(r.data for r in raws) == data
     assert [r.t_mono_ns for r in raws] == list(range(0, len(data), 333))
+
+
+def test_fuzz_framer_and_decoder_never_raise():
+    """Frames cut, spliced and bit-flipped, NMEA-like junk lines: counted, never raised."""
+    rng = random.Random(11)
+    pieces = [load(n) for n in ("pygpsdata-MIXED.log", "ublox-zed-f9p-hp.log",
+                                "nmea-rtk.log", "pygpsdata-rtcm3.log")]
+    junk = [b"$GPGGA,junk\r\n", b"$\r\n", b"$GP*ZZ\r\n", b"\xb5\x62\x01", b"\xd3\x00\x05ab",
+            b"$PUBX,00*00\r\n", b"$GNGGA,999999.99,,,,,9,,,,,,,,*\r\n"]
+    for round_ in range(20):
+        buf = bytearray()
+        for _ in range(30):
+            src = rng.choice(pieces)
+            i = rng.randrange(len(src))
+            buf += src[i:i + rng.randrange(1, 400)]
+            if rng.random() < 0.3:
+                buf += rng.choice(junk)
+        for _ in range(rng.randrange(20)):
+            buf[rng.randrange(len(buf))] ^= 1 << rng.randrange(8)
+        data = bytes(buf)
+        fr = Framer()
+        frames = list(fr.feed(data, 0)) + list(fr.flush())
+        assert fr.counters.skipped_bytes == len(data) - sum(len(f.raw) for f in frames)
+        dec = StreamDecoder(emit_raw=False)
+        for i in range(0, len(data), 13):
+            dec.feed(data[i:i + 13], i)
+        dec.flush()
+        assert dec.counters.bytes_in == len(data)
