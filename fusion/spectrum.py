@@ -11,8 +11,9 @@ is found next to a large low one.
 
 A short burst (rectangular edges inside a window) has sinc side lobes
 around its frequency: a candidate that lies under the sinc envelope of a
-stronger neighbour, drawn from that neighbour's measured half-power width,
-is taken as leakage, not a mode. Frequencies are refined by Gaussian
+stronger *bursty* neighbour (one whose power sits in few of the windows),
+drawn from that neighbour's measured half-power width, is taken as leakage,
+not a mode. A peak wider than a lightly damped resonance is not a mode either. Frequencies are refined by Gaussian
 (log-parabolic) interpolation of the peak.
 """
 from __future__ import annotations
@@ -35,9 +36,10 @@ class Mode:
 @dataclass(frozen=True)
 class Spectrum:
     freq_hz: np.ndarray
-    psd: np.ndarray  # one-sided power spectral density, unit^2/Hz
+    psd: np.ndarray  # one-sided power spectral density, unit^2/Hz (mean over windows)
     n_windows: int
     window_s: float
+    burstiness: np.ndarray  # per bin: largest window's power over the mean (1 steady .. K one window)
 
 
 def welch_spectrum(x: np.ndarray, fs_hz: float, window_s: float | None = None) -> Spectrum:
@@ -49,10 +51,12 @@ def welch_spectrum(x: np.ndarray, fs_hz: float, window_s: float | None = None) -
     if nper < 16 or len(x) < 16:
         raise FusionError(f"series too short for a spectrum ({len(x)} samples at {fs_hz:g} Hz)")
     nper = min(nper, len(x))
-    f, p = signal.welch(x, fs=fs_hz, window="blackmanharris", nperseg=nper, noverlap=nper // 2,
-                        detrend="linear", scaling="density")
-    k = max(1, 1 + (len(x) - nper) // (nper - nper // 2))
-    return Spectrum(f, p, k, nper / fs_hz)
+    f, _, sxx = signal.spectrogram(x, fs=fs_hz, window="blackmanharris", nperseg=nper,
+                                   noverlap=nper // 2, detrend="linear", scaling="density", mode="psd")
+    p = sxx.mean(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        burst = np.where(p > 0, sxx.max(axis=1) / p, 1.0)
+    return Spectrum(f, p, sxx.shape[1], nper / fs_hz, burst)
 
 
 def _interp_peak(f: np.ndarray, p: np.ndarray, i: int) -> float:
@@ -112,8 +116,11 @@ def find_modes(x: np.ndarray, fs_hz: float, *, fmin_hz: float = 0.2, fmax_hz: fl
         for j in kept:
             w = _half_width_hz(f, p, j)
             u = abs(f[i] - f[j]) / w
-            # rectangular-burst side-lobe envelope 0.516/u^2 (first lobe -13 dB at u=3.2), +3 dB margin
-            if u < 2.0 or p[i] < p[j] * 2.0 * 0.516 / (u * u):
+            # a burst (its power in a few windows only) has rectangular-edge side
+            # lobes under the envelope 0.516/u^2 (first lobe -13 dB at u = 3.2), +3 dB;
+            # a steady mode has only the window's (-92 dB): just its main lobe
+            bursty = sp.burstiness[j] > 1.5 and sp.n_windows > 1
+            if u < 2.0 or (bursty and p[i] < p[j] * 2.0 * 0.516 / (u * u)):
                 leak = True
                 break
         if not leak:

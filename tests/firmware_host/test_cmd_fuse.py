@@ -1,0 +1,112 @@
+"""The ``midspan fuse`` contract: files in, files out, and one-line errors for bad input."""
+import csv
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from firmware_host.cli import main
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+@pytest.fixture(scope="module")
+def trial_dir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("trial")
+    assert main(["fuse", "--export-trial", str(d)]) == 0
+    return d
+
+
+def read(path):
+    with open(path) as fh:
+        return list(csv.DictReader(fh))
+
+
+@pytest.mark.parametrize("mode", ["offline", "online"])
+def test_fuse_writes_one_row_per_accel_epoch_and_a_report(trial_dir, tmp_path, mode):
+    out, rep = tmp_path / "FUSED.csv", tmp_path / "REPORT.json"
+    rc = main(["fuse", "--gnss", str(trial_dir / "GNSS.csv"), "--accel", str(trial_dir / "ACCEL.csv"),
+               "--out", str(out), "--report", str(rep), "--mode", mode])
+    assert rc == 0
+    rows = read(out)
+    accel = read(trial_dir / "ACCEL.csv")
+    assert len(rows) == len(accel)
+    for col in ("time_s", "height_m", "vel_mps", "bias_mps2", "scale", "sigma_m"):
+        assert col in rows[0]
+    assert [float(r["time_s"]) for r in rows[:3]] == [float(a["time_s"]) for a in accel[:3]]
+    truth = read(trial_dir / "TRUTH.csv")
+    err = np.array([float(r["height_m"]) - float(t["height_m"]) for r, t in zip(rows, truth)])
+    assert np.sqrt(np.mean(err ** 2)) < (0.0045 if mode == "offline" else 0.008)
+    report = json.loads(rep.read_text())
+    for key in ("frequencies_hz", "bias_mps2", "scale_ppm", "gated_epochs"):
+        assert key in report
+    for k in ("gnss", "accel", "fused"):
+        assert report["frequencies_hz"][k] == sorted(report["frequencies_hz"][k])
+    assert report["frequencies_hz"]["fused"] == pytest.approx([0.8, 2.0, 5.0], abs=0.01)
+
+
+def test_builtin_trial_runs_with_no_arguments(capsys):
+    assert main(["fuse"]) == 0
+    out = capsys.readouterr().out
+    assert "offline (RTS smoother)" in out and "modes fused" in out
+
+
+def write(path, text):
+    path.write_text(text)
+    return str(path)
+
+
+def gnss_rows(n=100, rate=5.0, t0=0.0):
+    return "time_s,height_m,quality\n" + "".join(f"{t0 + i / rate:.3f},{10 + 0.001 * i:.4f},4\n" for i in range(n))
+
+
+def accel_rows(n=2000, rate=100.0, t0=0.0):
+    return "time_s,accel_mps2\n" + "".join(f"{t0 + i / rate:.4f},0.01\n" for i in range(n))
+
+
+def run_cli(*args):
+    """Run as a user would: a separate process, to see exactly what it prints."""
+    env = dict(os.environ, PYTHONPATH=ROOT)
+    return subprocess.run([sys.executable, "-m", "firmware_host", "fuse", *args],
+                          capture_output=True, text=True, env=env, timeout=120)
+
+
+BAD = {
+    "missing column": (lambda: gnss_rows().replace("height_m", "h"), accel_rows, "GNSS.csv:1", "missing column 'height_m'"),
+    "not increasing": (lambda: gnss_rows().replace("\n0.400,", "\n0.100,"), accel_rows, "GNSS.csv:4", "goes backwards"),
+    "duplicated": (lambda: gnss_rows().replace("\n0.400,", "\n0.200,"), accel_rows, "GNSS.csv:4", "duplicated"),
+    "nan": (gnss_rows, lambda: accel_rows().replace("\n0.0500,0.01", "\n0.0500,nan"), "ACCEL.csv:7", "not a finite number"),
+    "text": (lambda: gnss_rows().replace("10.0030", "ten"), accel_rows, "GNSS.csv:5", "'ten' is not a number"),
+    "empty": (lambda: "", accel_rows, "GNSS.csv:1", "empty file"),
+    "header only": (lambda: "time_s,height_m\n", accel_rows, "GNSS.csv", "no data rows"),
+    "short row": (lambda: gnss_rows().replace("\n0.400,10.0020,4", "\n0.400"), accel_rows, "GNSS.csv:4", "expected 3 fields"),
+    "no overlap": (gnss_rows, lambda: accel_rows(t0=500.0), "GNSS.csv", "do not overlap"),
+    "gnss rate": (lambda: gnss_rows(n=20, rate=0.2), lambda: accel_rows(n=10000), "GNSS.csv", "too low to fuse"),
+    "accel rate": (gnss_rows, lambda: accel_rows(n=200, rate=10.0), "ACCEL.csv", "too low to fuse"),
+    "quality not whole": (lambda: gnss_rows().replace("10.0010,4", "10.0010,4.5"), accel_rows, "GNSS.csv:3", "not a whole number"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_input_gets_one_line_naming_file_and_line(tmp_path, case, capsys):
+    g, a, where, what = BAD[case]
+    gp = write(tmp_path / "GNSS.csv", g())
+    ap = write(tmp_path / "ACCEL.csv", a())
+    out = tmp_path / "FUSED.csv"
+    assert main(["fuse", "--gnss", gp, "--accel", ap, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert where in lines[0] and what in lines[0], lines[0]
+    assert not out.exists()
+
+
+def test_missing_file_and_missing_option_in_a_real_process(tmp_path):
+    r = run_cli("--gnss", str(tmp_path / "nope.csv"), "--accel", str(tmp_path / "a.csv"), "--out", str(tmp_path / "o.csv"))
+    assert r.returncode == 2 and "nope.csv" in r.stderr and "cannot read" in r.stderr
+    assert "Traceback" not in r.stderr
+    r = run_cli("--gnss", str(tmp_path / "nope.csv"))
+    assert r.returncode == 2 and "missing --accel, --out" in r.stderr

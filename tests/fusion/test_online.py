@@ -1,0 +1,80 @@
+"""The live stream: fixed lag, chunking independence, and what it costs against offline."""
+import numpy as np
+import pytest
+
+from drivers.sim.scenarios import paper_trial
+from fusion.batch import fuse_offline
+from fusion.config import FusionConfig
+from fusion.errors import FusionError
+from fusion.online import OnlineFuser, fuse_online
+
+
+def rms(x):
+    return float(np.sqrt(np.mean(np.square(x))))
+
+
+@pytest.fixture(scope="module")
+def trial():
+    return paper_trial(11, duration_s=40.0, outage=None)
+
+
+def test_stream_is_complete_and_no_later_than_the_bound(trial):
+    d = trial
+    cfg = FusionConfig()
+    fz = OnlineFuser(cfg)
+    lat = []
+    got = []
+    for k in range(0, len(d.t_accel_s), 7):
+        t = d.t_accel_s[k:k + 7]
+        g = (d.t_gnss_s >= t[0]) & (d.t_gnss_s <= t[-1])
+        if g.any():
+            fz.push_gnss(d.t_gnss_s[g], d.height_m[g])
+        _, s = fz.push_accel(t, d.accel_mps2[k:k + 7])
+        if len(s):
+            lat.append(t[-1] - s.time_s.min())
+            got.append(s)
+    got.append(fz.flush())
+    times = np.concatenate([s.time_s for s in got])
+    np.testing.assert_array_equal(times, d.t_accel_s)
+    # after start-up, every sample is published within lag + block (+ one chunk)
+    steady = lat[len(lat) // 4:]
+    assert max(steady) <= cfg.max_latency_s + 0.07 + 1e-9
+    assert min(steady) >= cfg.lag_s - 1e-9
+
+
+def test_stream_does_not_depend_on_chunking(trial):
+    d = trial
+    a = fuse_online(d.t_accel_s, d.accel_mps2, d.t_gnss_s, d.height_m, chunk_s=0.1)[0]
+    b = fuse_online(d.t_accel_s, d.accel_mps2, d.t_gnss_s, d.height_m, chunk_s=0.73)[0]
+    np.testing.assert_allclose(a.height_m, b.height_m, atol=1e-12)
+    np.testing.assert_allclose(a.sigma_m, b.sigma_m, atol=1e-12)
+
+
+def test_online_is_between_causal_and_offline(trial):
+    d = trial
+    off = fuse_offline(d.t_accel_s, d.accel_mps2, d.t_gnss_s, d.height_m)
+    on = fuse_online(d.t_accel_s, d.accel_mps2, d.t_gnss_s, d.height_m)[0]
+    truth = d.truth_height_m(d.t_accel_s)
+    e_off, e_on, e_c = (rms(s.height_m - truth) for s in (off.series, on, off.causal))
+    assert e_off <= e_on < 0.7 * e_c
+    # one row per accelerometer sample, in order
+    np.testing.assert_allclose(on.time_s, d.t_accel_s)
+
+
+def test_inputs_out_of_order_are_refused():
+    fz = OnlineFuser()
+    fz.push_accel([0.0, 0.01], [0.0, 0.0])
+    with pytest.raises(FusionError, match="do not increase"):
+        fz.push_accel([0.005], [0.0])
+    fz.push_gnss([0.0], [1.0])
+    with pytest.raises(FusionError, match="GNSS"):
+        fz.push_gnss([0.0], [1.0])
+
+
+def test_late_gnss_epoch_is_counted_not_fused_out_of_place(trial):
+    d = trial
+    fz = OnlineFuser()
+    fz.push_gnss(d.t_gnss_s[:30], d.height_m[:30])
+    fz.push_accel(d.t_accel_s[:700], d.accel_mps2[:700])  # up to 6.99 s
+    fz.push_gnss(d.t_gnss_s[30:40], d.height_m[30:40])  # 6.0-7.8 s: 6.0-6.8 came too late
+    assert fz.counters["late_epochs"] == 5
