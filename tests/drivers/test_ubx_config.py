@@ -32,9 +32,13 @@ class Rig:
         while not self._stop.wait(0.002):
             self.rx.service_input()
 
-    def close(self):
+    def stop_serving(self):
+        """Hand the receiver back to the test's own loop (it has one owner at a time)."""
         self._stop.set()
         self._t.join()
+
+    def close(self):
+        self.stop_serving()
         self.reader.close()
         self.rx.close()
 
@@ -82,6 +86,7 @@ def test_ack_configures_and_rate_applies(rig_factory):
     assert valset.CFG_RATE_MEAS == 50
     assert rig.rx.rate_hz == 20.0
     # the receiver now sends 20 epochs a second; they decode
+    rig.stop_serving()
     dec = StreamDecoder(emit_raw=False)
     rig.rx.emit_until(rig.world.t0_gps_ns + 10**9)
     fixes = []
