@@ -108,7 +108,7 @@ class ModbusConfig:
     # a client polling flat out cannot starve the acquisition threads.
     max_requests_per_s: float = 2000.0
     allowed_clients: tuple[str, ...] = ()       # IPs or CIDR networks; empty = anyone
-    thresholds_file: str | None = None          # where written thresholds persist
+    thresholds_file: str | None = None          # where written thresholds persist; None/"" = nowhere
     thresholds: Mapping[str, float] = field(default_factory=dict)  # initial values
 
     @classmethod
@@ -141,7 +141,7 @@ class ModbusConfig:
         _check(isinstance(limit, (int, float)) and not isinstance(limit, bool) and limit >= 0,
                f"{where}.max_requests_per_s", limit, "a number >= 0 (0 = unlimited)")
         _check(isinstance(writes, bool), f"{where}.allow_writes", writes, "true or false")
-        tfile = d.get("thresholds_file")
+        tfile = d.get("thresholds_file") or None   # "" in the TOML schema means "not persisted"
         _check(tfile is None or isinstance(tfile, (str, os.PathLike)), f"{where}.thresholds_file", tfile, "a path")
         th = d.get("thresholds", {}) or {}
         _check(isinstance(th, Mapping), f"{where}.thresholds", th, "a mapping of threshold name to value")

@@ -479,6 +479,25 @@ def test_config_errors_name_the_key(cfg, needle):
 def test_config_defaults_are_safe():
     c = ModbusConfig.from_dict({})
     assert c.tcp.bind == "127.0.0.1" and c.tcp.port == 5020 and not c.allow_writes and not c.rtu.enabled
+    assert ModbusConfig.from_dict({"thresholds_file": ""}).thresholds_file is None   # "" = not persisted
+
+
+def test_config_from_the_appliance_toml_schema():
+    from firmware_host import config as appliance_config
+    defaults = {k.name: k.default for k in appliance_config.KEYS}
+    modbus = {}
+    for name, value in defaults.items():
+        if name.startswith("modbus."):
+            d = modbus
+            *parents, leaf = name.split(".")[1:]
+            for p in parents:
+                d = d.setdefault(p, {})
+            d[leaf] = value
+    modbus["thresholds"] = {k.split(".", 1)[1]: v for k, v in defaults.items() if k.startswith("alarms.")}
+    modbus["thresholds_file"] = ""      # the default under /var/lib is not this machine's business
+    c = ModbusConfig.from_dict(modbus)
+    assert c.tcp.port == defaults["modbus.tcp.port"] and c.rtu.parity == defaults["modbus.rtu.parity"]
+    assert ModbusExport(c, LiveState()).thresholds.current().dynamic_limit_m == defaults["alarms.dynamic_limit_m"]
 
 
 def test_pipelined_requests_in_one_segment_are_all_answered_in_order(make_export):
