@@ -34,9 +34,10 @@ import numpy as np
 
 FIX_TYPES = ("none", "single", "dgps", "rtk_float", "rtk_fixed")
 
-# Resolution of derived floats on disk. Accelerometer noise is ~25 ug/sqrt(Hz)
-# (2.5e-4 m/s^2 at 100 Hz), GNSS height noise is mm: these are 100-1000x finer.
-_RES = {"accel_mps2": 7, "m": 6, "mps": 7, "mps2": 8, "scale": 9, "hz": 6, "s": 9}
+# Decimal places of derived floats on disk. One ADXL355 count at +-2 g is
+# 3.8e-5 m/s^2 and its noise ~2.5e-4 m/s^2 at 100 Hz; GNSS height noise is mm:
+# these resolutions are 40-1000x finer. (The raw counts are on /imu/raw.)
+_RES = {"accel_mps2": 6, "m": 6, "mps": 7, "mps2": 8, "scale": 9}
 
 
 def _num(desc: str, unit: str | None = None, *, integer: bool = False,

@@ -461,3 +461,74 @@ def test_independent_reader_reads_a_cut_file(tmp_path):
                                      timeout=60, check=True).stdout)
     assert info["statistics"]["message_count"] == len(ours)
     assert [m.data["t_gps_ns"] for m in mcap_read.iter_messages(fixed)] == ours
+
+
+# ---------------------------------------------------------------- Foxglove's reader (@mcap/core)
+
+JS = Path(__file__).resolve().parent / "js"
+
+
+@pytest.fixture(scope="module")
+def node_mcap():
+    """node + @mcap/core installed from npm into a cache folder (once per machine)."""
+    node, npm = shutil.which("node"), shutil.which("npm")
+    if node is None or npm is None:
+        pytest.skip("node/npm not installed: the @mcap/core check needs them")
+    cache = Path(os.environ.get("MIDSPAN_NPM_CACHE",
+                                Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
+                                / "midspan" / "npm-mcap"))
+    cache.mkdir(parents=True, exist_ok=True)
+    want = (JS / "package.json").read_text()
+    have = cache / "package.json"
+    if not (cache / "node_modules/@mcap/core").exists() or not have.exists() or have.read_text() != want:
+        have.write_text(want)
+        r = subprocess.run([npm, "install", "--no-audit", "--no-fund", "--silent"], cwd=cache,
+                           capture_output=True, text=True, timeout=300)
+        if r.returncode != 0:
+            pytest.skip(f"cannot npm install @mcap/core into {cache}: {r.stderr.strip()[-300:]}")
+
+    def run(mode: str, *files: Path) -> list[dict]:
+        r = subprocess.run([node, str(JS / "mcap_check.mjs"), mode, *map(str, files)],
+                           capture_output=True, text=True, timeout=120,
+                           env={**os.environ, "NODE_PATH": str(cache / "node_modules")})
+        assert r.returncode == 0, r.stderr
+        return [json.loads(x) for x in r.stdout.splitlines()]
+    return run
+
+
+def test_foxglove_reader_reads_every_topic_through_the_indexes(tmp_path, node_mcap):
+    clock = FakeClock()
+    meta = {"devices": {"accel": "ADXL355 devid 0xAD 0x1D 0xED"}}
+    with Recorder(tmp_path, clock=clock, max_file_s=3.0, metadata=meta) as rec:
+        for k in range(50):
+            t = T0_GPS + k * NS // 10
+            clock.t = k * NS // 10
+            for topic, tg, payload in _all_topic_payloads(k, t)[0]:
+                rec.write(topic, tg, payload)
+            rec.write_raw_bytes("/gnss/raw", t, bytes([k]) * 100, t_mono_ns=k)
+    files = sorted(tmp_path.glob("*.mcap"))
+    assert len(files) == 2
+    for res, f in zip(node_mcap("indexed", *files), files):
+        assert res["error"] is None and res["not_json"] == 0
+        ours = mcap_read.summarize(f)
+        assert {t: v["count"] for t, v in res["topics"].items()} == {t: s.count for t, s in ours.topics.items()}
+        assert res["statistics_message_count"] == sum(s.count for s in ours.topics.values())
+        for t, v in res["topics"].items():
+            assert int(v["first_log_ns"]) == ours.topics[t].first_log_ns
+        assert res["metadata"]["devices"]["accel"].startswith("ADXL355")
+        assert res["metadata"]["midspan"]["leap_s"] == "18"
+
+
+def test_foxglove_stream_reader_reads_a_cut_file_up_to_the_cut(tmp_path, node_mcap):
+    clock = FakeClock()
+    with Recorder(tmp_path / "a", clock=clock) as rec:
+        _feed(rec, clock, 6.0)
+    full = next((tmp_path / "a").glob("*.mcap"))
+    data = full.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    (res,) = node_mcap("stream", cut)
+    assert res["error"] is None and res["done"] is False  # it saw no footer: cut
+    ours = mcap_read.summarize(cut).topics["/fusion/state"]
+    assert res["topics"]["/fusion/state"]["count"] == ours.count > 0
+    assert int(res["topics"]["/fusion/state"]["last_log_ns"]) == ours.last_log_ns
