@@ -76,6 +76,8 @@ class DampedMode:
     phase_rad: float = 0.0
     events: tuple[tuple[float, float], ...] = ()
 
+    ramp_s: float = 0.5  # the excitation builds up over this time constant (no velocity step)
+
     def _eval(self, t, order):
         w = 2.0 * np.pi * self.freq_hz
         ph = w * t + self.phase_rad
@@ -89,13 +91,15 @@ class DampedMode:
             tau = np.where(on, tau, 0.0)
             env = np.exp(-sig * tau)
             s, c = np.sin(wd * tau), np.cos(wd * tau)
-            # x = A e^{-sig tau} sin(wd tau); derivatives written out.
-            if order == 0:
-                term = env * s
-            elif order == 1:
-                term = env * (wd * c - sig * s)
-            else:
-                term = env * ((sig * sig - wd * wd) * s - 2.0 * sig * wd * c)
+            # free decay u = e^{-sig tau} sin(wd tau) and its derivatives
+            u = env * s
+            u1 = env * (wd * c - sig * s)
+            u2 = env * ((sig * sig - wd * wd) * s - 2.0 * sig * wd * c)
+            # shaped by g = 1 - e^{-tau/ramp}: position and velocity are continuous
+            # at the start, the acceleration steps (a real excitation, sampled)
+            e = np.exp(-tau / self.ramp_s)
+            g, g1, g2 = 1.0 - e, e / self.ramp_s, -e / self.ramp_s ** 2
+            term = [g * u, g1 * u + g * u1, g2 * u + 2.0 * g1 * u1 + g * u2][order]
             out = out + np.where(on, amp_m * term, 0.0)
         return out
 

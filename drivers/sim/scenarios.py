@@ -97,7 +97,7 @@ def multipath(t_s: np.ndarray, rng: np.random.Generator, amp_m: float = 0.012) -
 
 
 def wilford_trial(seed: int = 0, duration_s: float = 300.0, accel_hz: float = 80.0,
-                  gnss_hz: float = 10.0, gnss_sigma_m: float = 0.008,
+                  gnss_hz: float = 10.0, gnss_sigma_m: float = 0.005,
                   bias_mps2: float = 0.37, scale: float = 1100e-6,
                   outage: tuple[float, float] | None = None,
                   float_period: tuple[float, float] | None = None) -> ChannelData:
@@ -105,9 +105,11 @@ def wilford_trial(seed: int = 0, duration_s: float = 300.0, accel_hz: float = 80
     multipath, an optional outage and an optional period of float fixes."""
     rng = np.random.default_rng(seed)
     motion = wilford_motion(duration_s)
-    prof = AccelProfile("wilford", vrw_mps_sqrt_s=2.0e-4 * G0_MPS2, bias0_mps2=bias_mps2,
-                        sigma_bias_mps2=0.002, tau_bias_s=600.0, scale0=scale,
-                        sigma_scale=300e-6, tau_scale_s=3600.0)
+    # the paper's estimates are turn-on values; they wander slowly around them
+    prof = AccelProfile("wilford", vrw_mps_sqrt_s=2.0e-4 * G0_MPS2, bias0_mps2=0.0,
+                        sigma_bias_mps2=0.002, tau_bias_s=600.0, scale0=0.0,
+                        sigma_scale=300e-6, tau_scale_s=3600.0,
+                        bias_on_mps2=bias_mps2, scale_on=scale)
     t_a = _epochs(duration_s, accel_hz)
     raw, b, f = accel_raw(t_a, motion.accel_mps2(t_a), prof, accel_hz, rng, gravity_mps2=G0_MPS2)
     t_g = _epochs(duration_s, gnss_hz)
