@@ -168,12 +168,21 @@ class PpsClock:
         self._x = np.zeros(2)
         self._P = np.diag([self._jitter2, (self.max_freq_ppm * 1e3) ** 2])
         self._model_start_ns = m
+        self._cache()
         self._consecutive = 1
         self._K = None
         self._was_locked = False
         self._rejected.clear()
         self.edges_accepted += 1
         self._revote()
+
+    def _cache(self) -> None:
+        """Python floats of the state for the conversion path (numpy scalars are slow)."""
+        self._ph = float(self._x[0])
+        self._d = float(self._x[1])
+        self._per = NS_PER_S + self._d
+        self._scale = NS_PER_S / self._per
+        self._p00, self._p01, self._p11 = float(self._P[0, 0]), float(self._P[0, 1]), float(self._P[1, 1])
 
     def _predict(self, j: float) -> tuple[np.ndarray, np.ndarray]:
         """State and covariance propagated j seconds from the reference pulse."""
@@ -201,6 +210,7 @@ class PpsClock:
         P = IKH @ P @ IKH.T + np.outer(Kg, Kg) * self._jitter2
         self._x = np.array([x[0] - (m - self._m_ref), x[1]])  # re-reference to this edge
         self._P = P
+        self._cache()
         self._m_ref = m
         self._n_ref += j
         self.pulses_missed += max(0, j - 1)
@@ -277,17 +287,14 @@ class PpsClock:
     # ------------------------------------------------------------- conversion
     def _pps_gps(self, t: int) -> tuple[int, float]:
         """GPS ns and sigma from the PPS model (requires a model and K)."""
-        per = NS_PER_S + self._x[1]
-        j = (t - self._m_ref - self._x[0]) / per  # seconds since the reference pulse
-        frac_ns = (t - self._m_ref - self._x[0]) * (NS_PER_S / per)
-        t_gps = (self._n_ref + self._K) * NS_PER_S + int(round(frac_ns))
-        return t_gps, self._pps_sigma(j)
+        rel = t - self._m_ref - self._ph
+        t_gps = (self._n_ref + self._K) * NS_PER_S + int(round(rel * self._scale))
+        return t_gps, self._pps_sigma(rel / self._per)
 
     def _pps_sigma(self, j: float) -> float:
         """1-sigma of the PPS model j seconds from its reference pulse (F P F' + Q, phase term)."""
-        P = self._P
         a = abs(j)
-        var = (P[0, 0] + 2.0 * j * P[0, 1] + j * j * P[1, 1]
+        var = (self._p00 + 2.0 * j * self._p01 + j * j * self._p11
                + self.q_d * a * a * a / 3.0 + self.q_p * a)
         return math.sqrt(var) if var > 0.0 else 0.0
 
@@ -325,7 +332,7 @@ class PpsClock:
         Raises :class:`TimeSyncError` when nothing is known yet (no labelled
         PPS model and no receiver message); check ``status(t).source``.
         """
-        t = _as_int("t_mono_ns", t_mono_ns)
+        t = t_mono_ns if type(t_mono_ns) is int else _as_int("t_mono_ns", t_mono_ns)
         g = self._convert(t)
         if g is None:
             raise TimeSyncError(f"no GPS time for t_mono_ns={t}: no labelled PPS and no receiver message yet")
@@ -355,31 +362,35 @@ class PpsClock:
         if t.size == 0:
             return np.empty(0, np.int64), 0.0, TimeSource.NONE
         t_lo, t_hi = int(t.min()), int(t.max())
-        g, slope = self.affine_at(t_hi)
-        out = g.t_gps_ns + np.rint((t - t_hi) * slope).astype(np.int64)
-        sigma = g.sigma_ns
-        if g.source is TimeSource.PPS and t_lo != t_hi:
-            per = NS_PER_S + self._x[1]
-            sigma = max(sigma, self._pps_sigma((t_lo - self._m_ref - self._x[0]) / per))
-        return out, sigma, g.source
+        g0, sigma, slope, source = self.affine_at(t_hi)
+        out = g0 + np.rint((t - t_hi) * slope).astype(np.int64)
+        if source is TimeSource.PPS and t_lo != t_hi:
+            sigma = max(sigma, self._pps_sigma((t_lo - self._m_ref - self._ph) / self._per))
+        return out, sigma, source
 
-    def affine_at(self, t_mono_ns: int) -> tuple[GpsTime, float]:
-        """:meth:`to_gps_ns` at one instant and the model's slope there (GPS ns per host ns).
+    def affine_at(self, t_mono_ns: int) -> tuple[int, float, float, TimeSource]:
+        """:meth:`to_gps_ns` at one instant as ``(t_gps_ns, sigma_ns, slope, source)``.
 
-        Near ``t_mono_ns`` GPS time is ``t_gps_ns + (t - t_mono_ns) * slope``;
-        vectorised callers build whole batches from it.
+        ``slope`` is GPS ns per host ns there: near ``t_mono_ns`` GPS time is
+        ``t_gps_ns + (t - t_mono_ns) * slope``, so vectorised callers build
+        whole batches from one call. Raises like :meth:`to_gps_ns`.
         """
-        g = self.to_gps_ns(t_mono_ns)
+        t = t_mono_ns
+        if self._K is not None and self._m_ref is not None and t - self._m_ref <= self.holdover_after_ns:
+            t_gps, sigma = self._pps_gps(t)  # the common case, kept cheap
+            if sigma <= _MSG_SIGMA_FLOOR_NS:
+                return t_gps, sigma, self._scale, TimeSource.PPS
+        g = self.to_gps_ns(t)
         if g.source is TimeSource.PPS or (self._m_ref is not None and self._consecutive >= 2):
-            return g, NS_PER_S / (NS_PER_S + self._x[1])
-        return g, 1.0
+            return g.t_gps_ns, g.sigma_ns, self._scale, g.source
+        return g.t_gps_ns, g.sigma_ns, 1.0, g.source
 
     @property
     def freq_ppm(self) -> float | None:
         """Host clock rate error against GPS, ppm (+: the host runs fast); None before two pulses."""
         if self._m_ref is None or self._consecutive < 2:
             return None
-        return float(self._x[1] / 1e3)
+        return self._d / 1e3
 
     def status(self, t_mono_ns: int) -> ClockStatus:
         """The model as of host ``t_mono_ns`` (state, offset, rate error, jitter, counters)."""

@@ -49,29 +49,25 @@ from .types import NS_PER_S, BatchTimes, Gap, PhaseSource, SampleClockStatus, Ti
 
 
 class _Ring:
-    """Append-only columns that keep the newest rows (amortised O(1) append)."""
+    """Two float columns keeping the newest ``cap`` rows (amortised O(1) append)."""
 
-    def __init__(self, cap: int, ncol: int):
-        self.a = np.zeros((2 * cap, ncol))
+    def __init__(self, cap: int):
+        self.a = np.zeros((2 * cap, 2))
         self.cap = cap
         self.n = 0
 
-    def append(self, row) -> None:
-        if self.n == len(self.a):
-            self.a[: self.cap] = self.a[self.n - self.cap: self.n]
-            self.n = self.cap
-        self.a[self.n] = row
-        self.n += 1
-
-    def extend(self, rows: np.ndarray) -> None:
-        if len(rows) >= self.cap:
-            rows = rows[-self.cap:]
-        if self.n + len(rows) > len(self.a):
-            keep = self.cap - len(rows)
+    def extend(self, c0: np.ndarray, c1: np.ndarray) -> None:
+        """Append rows given as two columns."""
+        m = len(c0)
+        if m >= self.cap:
+            c0, c1, m = c0[-self.cap:], c1[-self.cap:], self.cap
+        if self.n + m > len(self.a):
+            keep = self.cap - m
             self.a[:keep] = self.a[self.n - keep: self.n]
             self.n = keep
-        self.a[self.n: self.n + len(rows)] = rows
-        self.n += len(rows)
+        self.a[self.n: self.n + m, 0] = c0
+        self.a[self.n: self.n + m, 1] = c1
+        self.n += m
 
     def view(self) -> np.ndarray:
         return self.a[: self.n]
@@ -129,7 +125,7 @@ class SampleClock:
     def __init__(self, odr_hz: float, clock: PpsClock, *, max_rate_error: float = 0.05,
                  window_s: float = 60.0, fifo_sigma_ns: float = 60_000.0,
                  drdy_delay_ns: int = 0, drdy_window: int = 256,
-                 drdy_stale_ns: int = 2 * NS_PER_S, refit_interval_ns: int = 2 * NS_PER_S,
+                 drdy_stale_ns: int = 2 * NS_PER_S, refit_interval_ns: int = 5 * NS_PER_S,
                  latch_window_ns: int = 500_000, max_hold_reads: int = 8):
         if not (odr_hz > 0 and math.isfinite(odr_hz)):
             raise TimeSyncError(f"odr_hz must be a positive rate, got {odr_hz!r}")
@@ -165,11 +161,13 @@ class SampleClock:
         self._fifo_locked = False
         self._fifo_sigma = self._p_nom
         # DRDY
-        self._drdy = _Ring(max(self.drdy_window, 16), 2)  # (edge number, t - base)
-        self._drdy_last_ns: int | None = None
+        self._drdy = _Ring(max(self.drdy_window, 16))  # (edge number, t - base)
+        self._drdy_last_ns: int | None = None  # newest edge given
+        self._drdy_numbered_ns: int | None = None  # newest edge numbered
+        self._drdy_pending: list[np.ndarray] = []
+        self._drdy_pending_n = 0
         self._drdy_k = 0
         self._drdy_fit: tuple[float, float, float, float] | None = None  # (k0, t0, p, sigma)
-        self._drdy_fit_n = 0
         self._drdy_off_votes: dict[int, int] = {}
         self._drdy_off: int | None = None
 
@@ -184,69 +182,91 @@ class SampleClock:
 
     # ------------------------------------------------------------------ DRDY
     def add_drdy(self, t_mono_ns) -> None:
-        """DRDY/INT rising edges (host monotonic ns, gpiod), one int or an array, in order."""
-        t = np.atleast_1d(np.asarray(t_mono_ns))
+        """DRDY/INT rising edges (host monotonic ns, gpiod), one int or an array, in order.
+
+        Cheap: the edges are numbered and fitted when a batch next needs them.
+        """
+        t = np.asarray(t_mono_ns)
+        if t.dtype != np.int64:
+            if not np.issubdtype(t.dtype, np.integer):
+                raise TimeSyncError(f"DRDY t_mono_ns must be integer nanoseconds, got dtype {t.dtype}")
+            t = t.astype(np.int64)
+        if t.ndim == 0:
+            t = t.reshape(1)
         if t.size == 0:
             return
-        if not np.issubdtype(t.dtype, np.integer):
-            raise TimeSyncError(f"DRDY t_mono_ns must be integer nanoseconds, got dtype {t.dtype}")
-        t = t.astype(np.int64)
-        if np.any(np.diff(t) < 0) or (self._drdy_last_ns is not None and t[0] < self._drdy_last_ns):
-            raise TimeSyncError("DRDY edges must be CLOCK_MONOTONIC timestamps in order")
+        first, last = int(t[0]), int(t[-1])
+        if last < first or (self._drdy_last_ns is not None and first < self._drdy_last_ns):
+            raise TimeSyncError(f"DRDY edges must be CLOCK_MONOTONIC timestamps in order "
+                                f"(got {first} after {self._drdy_last_ns})")
         if self._base is None:
-            self._base = int(t[0])
+            self._base = first
+        self._drdy_pending.append(t)
+        self._drdy_pending_n += t.size
+        self._drdy_last_ns = last
+
+    def _number_drdy(self) -> None:
+        """Number the pending edges by their spacing and append them to the fit window."""
+        t = self._drdy_pending[0] if len(self._drdy_pending) == 1 else np.concatenate(self._drdy_pending)
+        self._drdy_pending, self._drdy_pending_n = [], 0
         p = self._drdy_fit[2] if self._drdy_fit else self._p
-        prev = self._drdy_last_ns
-        if prev is None or t[0] - prev > self.drdy_stale_ns:
-            # first edge, or the line fell silent: number afresh, far from the old numbers
-            if prev is not None:
-                self._drdy_k += 1_000_000_000
-                self._drdy_off_votes.clear()
-                self._drdy_off = None
-                self._drdy_fit = None
-            steps = np.concatenate(([0], np.rint(np.diff(t) / p).astype(np.int64)))
-            keep = steps > 0
-            keep[0] = True
-        else:
-            steps = np.rint(np.diff(np.concatenate(([prev], t))) / p).astype(np.int64)
-            keep = steps > 0
-        # an edge less than half a period after the previous one is a glitch: dropped
+        prev = self._drdy_numbered_ns
+        fresh = prev is None or t[0] - prev > self.drdy_stale_ns
+        d = np.diff(t, prepend=t[0] if fresh else prev)
+        if (d < 0).any():
+            raise TimeSyncError("DRDY edges must be CLOCK_MONOTONIC timestamps in order")
+        if fresh and prev is not None:
+            # the line fell silent: number afresh, far from the old numbers
+            self._drdy_k += 1_000_000_000
+            self._drdy_off_votes.clear()
+            self._drdy_off = None
+            self._drdy_fit = None
+        steps = np.rint(d * (1.0 / p)).astype(np.int64)
         k = self._drdy_k + np.cumsum(steps)
-        t, k = t[keep], k[keep]
-        if t.size == 0:
-            return
+        keep = steps > 0
+        if fresh:
+            keep[0] = True
+        if not keep.all():
+            # an edge less than half a period after the previous one is a glitch: dropped
+            t, k = t[keep], k[keep]
+            if t.size == 0:
+                return
         self._drdy_k = int(k[-1])
-        self._drdy_last_ns = int(t[-1])
-        self._drdy.extend(np.column_stack((k.astype(np.float64), (t - self._base).astype(np.float64))))
-        self.drdy_edges += int(t.size)
+        self._drdy_numbered_ns = int(t[-1])
+        self._drdy.extend(k, t - self._base)
+        self.drdy_edges += t.size
 
     def _fit_drdy(self) -> None:
-        v = self._drdy.view()
+        """Least-squares line through the newest ``drdy_window`` numbered edges."""
+        v = self._drdy.view()[-self.drdy_window:]
         k0 = v[-1, 0]
-        v = v[v[:, 0] > k0 - self.drdy_window]
-        v = v[v[:, 0] >= v[-1, 0] - 1e8]  # never across a restart of the numbering
-        if len(v) < 8:
+        if v[0, 0] < k0 - 1e8:
+            v = v[v[:, 0] >= k0 - 1e8]  # never across a restart of the numbering
+        n = len(v)
+        if n < 8:
             self._drdy_fit = None
             return
         kk = v[:, 0] - k0
-        km = kk.mean()
-        tm = v[:, 1].mean()
-        dk = kk - km
-        p = float((dk * (v[:, 1] - tm)).sum() / (dk * dk).sum())
-        res = v[:, 1] - (tm + p * dk)
-        # robust second pass: an edge delayed by a latency spike is left out
-        sd = max(float(np.std(res)), 100.0)
-        good = np.abs(res) < 4 * sd + 1_000.0
-        if good.sum() >= 8 and not good.all():
-            kk, tt = kk[good], v[good, 1]
+        tt = v[:, 1]
+        km, tm = kk.mean(), tt.mean()
+        dk, dt = kk - km, tt - tm
+        p = float(dk @ dt / (dk @ dk))
+        res = dt - p * dk
+        sd = math.sqrt(float(res @ res) / n)
+        bad = np.abs(res) > 4 * max(sd, 100.0) + 1_000.0
+        if bad.any() and n - int(bad.sum()) >= 8:
+            # an edge delayed by a latency spike (or a glitch) is left out
+            good = ~bad
+            kk, tt = kk[good], tt[good]
+            n = len(kk)
             km, tm = kk.mean(), tt.mean()
-            dk = kk - km
-            p = float((dk * (tt - tm)).sum() / (dk * dk).sum())
-            res = tt - (tm + p * dk)
-        sigma = max(float(np.std(res)) / math.sqrt(len(res)) * 2.0, 200.0)
+            dk, dt = kk - km, tt - tm
+            p = float(dk @ dt / (dk @ dk))
+            res = dt - p * dk
+            sd = math.sqrt(float(res @ res) / n)
+        sigma = max(2.0 * sd / math.sqrt(n), 200.0)
         # (edge number, time rel base) at the newest edge, period, phase sigma
         self._drdy_fit = (float(k0), float(tm - p * km), p, sigma)
-        self._drdy_fit_n = self._drdy.n
 
     def _drdy_live(self, s: int) -> bool:
         return self._drdy_last_ns is not None and s - self._drdy_last_ns <= self.drdy_stale_ns
@@ -296,6 +316,11 @@ class SampleClock:
             # expected slack of h reads at spread phases
             h = n_pts // 2
             A = float((r[h:] - slope * X[h:]).max()) + p / (n_pts - h + 1)
+            # reads of the newest refit interval that started after the sample the line
+            # says they did not hold: the line was late there (diagnostic)
+            new = ys > ys[-1] - self.refit_interval_ns
+            line = A + slope * X
+            self.inconsistent += int(np.count_nonzero(r[new] > line[new] + self._fifo_sigma))
             self._fifo_locked = span_ns >= 10 * NS_PER_S and n_pts >= 32
             self._fifo_sigma = math.hypot(self.fifo_sigma_ns, 3.0 * p / (n_pts - h + 1))
         else:
@@ -329,58 +354,57 @@ class SampleClock:
         self._last_s = s
         if self._base is None:
             self._base = s
-        flagged = bool(overrun) or dropped_sets > 0 or self._failed
+        reason = ("overrun" if overrun else "dropped_sets" if dropped_sets > 0
+                  else "failed_read" if self._failed else "")
+        flagged = bool(reason)
         self._failed = False
         self._update_models(s)
         if self._held:
-            return self._add_while_held(n, s, e, flagged, bool(overrun))
+            return self._add_while_held(n, s, e, reason)
+        if not flagged:
+            # the FIFO loses nothing without latching its overrun bit
+            return [self._emit(n, s, e, 0, True, "")]
         counted = self._next + n
         lo, hi = self._predict_count(s, e)
-        if not flagged:
-            # the FIFO loses nothing without latching its overrun bit: a count the line
-            # disagrees with means the line's phase is off, and this point corrects it
-            if lo is not None and not lo <= counted <= hi:
-                self.inconsistent += 1
-            return [self._emit(n, s, e, 0, True, False, False)]
         if lo is None:  # no sample clock yet: the nominal rate's estimate
-            return [self._emit(n, s, e, self._rough_gap(s, n), False, True, bool(overrun))]
+            return [self._emit(n, s, e, self._rough_gap(s, n), False, reason)]
         cands = set(range(max(0, lo - counted), max(0, hi - counted) + 1))
         if len(cands) == 1:
-            return [self._emit(n, s, e, cands.pop(), True, True, bool(overrun))]
+            return [self._emit(n, s, e, cands.pop(), True, reason)]
         # a sample boundary near the latch: later reads settle the count
-        self._held = [(n, s, e, bool(overrun))]
+        self._held = [(n, s, e, reason)]
         self._cands = cands
         self.ambiguous_held += 1
         return []
 
-    def _add_while_held(self, n: int, s: int, e: int, flagged: bool, overrun: bool) -> list[BatchTimes]:
+    def _add_while_held(self, n: int, s: int, e: int, reason: str) -> list[BatchTimes]:
         """Narrow the held gap's candidates with a new read; release when one is left."""
-        if not flagged:
+        if not reason:
             lo, hi = self._predict_count(s, e)
             before = self._next + sum(b[0] for b in self._held) + n
             if lo is not None:
                 keep = {g for g in self._cands if lo <= before + g <= hi}
                 if keep:
                     self._cands = keep
-            self._held.append((n, s, e, False))
+            self._held.append((n, s, e, ""))
             if len(self._cands) > 1 and len(self._held) <= self.max_hold_reads:
                 return []
             exact = len(self._cands) == 1
         else:
-            self._held.append((n, s, e, overrun, "flagged"))
+            self._held.append((n, s, e, reason))
             exact = False
         # settled, or out of patience (then the middle candidate, marked inexact)
         c = sorted(self._cands)
         gap = c[len(c) // 2]
         held, self._held = self._held, []
-        out = [self._emit(held[0][0], held[0][1], held[0][2], gap, exact, True, held[0][3])]
+        out = [self._emit(*held[0][:3], gap, exact, held[0][3])]
         for b in held[1:]:
-            if len(b) == 5:  # a second overrun while holding: its count from the line
+            if b[3]:  # a second loss while holding: its count from the line, inexact
                 lo, hi = self._predict_count(b[1], b[2])
                 g = max(0, (lo + hi) // 2 - (self._next + b[0])) if lo is not None else 0
-                out.append(self._emit(b[0], b[1], b[2], g, False, True, b[3]))
+                out.append(self._emit(*b[:3], g, False, b[3]))
             else:
-                out.append(self._emit(b[0], b[1], b[2], 0, True, False, False))
+                out.append(self._emit(*b[:3], 0, True, ""))
         return out
 
     def add_failed_read(self, t_mono_start_ns: int, t_mono_ns: int) -> None:
@@ -418,14 +442,15 @@ class SampleClock:
     def _update_models(self, s: int) -> None:
         s_rel = s - self._base
         if self._drdy_live(s):
-            if self._drdy_fit is None or self._drdy.n - self._drdy_fit_n >= 64 or self._fit_at is None \
-                    or s - self._fit_at >= self.refit_interval_ns:
+            if self._drdy_pending_n and (self._drdy_fit is None or self._drdy_pending_n >= 128):
+                self._number_drdy()
                 self._fit_drdy()
         else:
             self._drdy_fit = None
             self._drdy_off = None
-        if self._ps and (self._fit_at is None or s - self._fit_at >= self.refit_interval_ns
-                            or not self._fifo_locked):
+        # with DRDY in use the FIFO line is only the fallback: refit it less often
+        interval = self.refit_interval_ns * (4 if self._drdy_fit is not None else 1)
+        if self._ps and (self._fit_at is None or s - self._fit_at >= interval or not self._fifo_locked):
             self._refit_fifo(s_rel)
             self._fit_at = s
 
@@ -433,6 +458,9 @@ class SampleClock:
         """Tie DRDY edge numbers to sample indices: x is the first sample not latched."""
         if self._drdy_fit is None:
             return
+        if self._drdy_off is not None and self._drdy_off_votes.get(self._drdy_off, 0) >= 32 \
+                and self.batches % 16:
+            return  # settled: check one read in 16
         k0, t0, p, sig = self._drdy_fit
         ks = (s - self._base - t0) / p + k0  # fractional edge number at s
         ke = (e - self._base - t0) / p + k0
@@ -448,16 +476,17 @@ class SampleClock:
         best = max(votes, key=votes.get)
         if votes[best] >= 3:
             self._drdy_off = best
+        if votes[best] > 1000:
+            for kk in votes:
+                votes[kk] //= 2
 
-    def _emit(self, n: int, s: int, e: int, gap: int, exact: bool, flagged: bool,
-              overrun: bool) -> BatchTimes:
+    def _emit(self, n: int, s: int, e: int, gap: int, exact: bool, reason: str) -> BatchTimes:
         gaps: tuple[Gap, ...] = ()
         first = self._next + gap
         x = first + n
         if gap > 0:
             g_mono = int(round(self._base + self._line_T(float(self._next))))
-            gaps = (Gap(self._next, gap, self._gps_or_none(g_mono), "overrun" if overrun else
-                        ("dropped_sets" if flagged else "silent"), exact),)
+            gaps = (Gap(self._next, gap, self._gps_or_none(g_mono), reason, exact),)
             self.gaps += 1
             self.gap_samples += gap
         self._next = x
@@ -472,15 +501,18 @@ class SampleClock:
             p = self._p
             rel0 = self._A + p * (first - self._i_a)
         # every time is affine in the sample index: one multiply-add per array
-        m0 = self._base + int(math.floor(rel0))
-        steps = (rel0 - math.floor(rel0)) + p * self._ar[:n]
-        t_mono = m0 + np.rint(steps).astype(np.int64)
+        fl = math.floor(rel0)
+        m0 = self._base + fl
+        # steps >= 0, so adding 0.5 and truncating rounds to the nearest ns
+        steps = (rel0 - fl + 0.5) + p * self._ar[:n]
+        t_mono = steps.astype(np.int64)
+        t_mono += m0
         t_gps, src, c_sigma = None, TimeSource.NONE, 0.0
         if n:
             try:
-                g, slope = self.clock.affine_at(m0)
-                t_gps = g.t_gps_ns + np.rint(steps * slope).astype(np.int64)
-                src, c_sigma = g.source, g.sigma_ns
+                g0, c_sigma, slope, src = self.clock.affine_at(m0)
+                t_gps = (steps * slope).astype(np.int64)
+                t_gps += g0
             except TimeSyncError:
                 t_gps = None
         self.samples += n

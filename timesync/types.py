@@ -84,7 +84,7 @@ class Gap:
     first_index: int
     n_samples: int
     t_gps_ns: int | None  # GPS time the first missing sample was due (None: clock unavailable)
-    reason: str  # "overrun", "dropped_sets", "silent" (the clock showed samples missing)
+    reason: str  # "overrun" (status bit), "dropped_sets" (driver discarded sets), "failed_read"
     exact: bool  # False while the sample clock is not locked (count is an estimate)
 
 
@@ -142,7 +142,7 @@ class AccelRun:
     t_gps_ns: np.ndarray  # (n,) int64
     values: np.ndarray  # (n, ...) the caller's per-sample rows, in order
     gap_before: int  # samples lost just before this run
-    late: bool  # arrived after the delivery bound: delivered out of order
+    late: bool  # arrived after the watermark had passed it: delivered out of order
     kind: str = "accel"
 
     def __len__(self) -> int:
@@ -155,7 +155,7 @@ class FixItem:
 
     t_gps_ns: int
     fix: Any  # the caller's fix value, untouched
-    late: bool  # arrived after the delivery bound: samples after its epoch were already delivered
+    late: bool  # delivered out of order: samples after its epoch had already gone out
     lateness_ns: int  # how far past its epoch it arrived, GPS ns
     kind: str = "fix"
 
@@ -166,7 +166,7 @@ class MergeStats:
 
     max_delay_ns: int
     fixes: int
-    fixes_late: int  # fixes that arrived after their epoch + max_delay_ns
+    fixes_late: int  # fixes that arrived more than max_delay_ns after their epoch
     accel_samples: int
     accel_samples_late: int
     max_lateness_ns: int  # largest arrival delay past an item's GPS time
