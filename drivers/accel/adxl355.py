@@ -3,12 +3,16 @@
 The FIFO holds 96 axis entries (32 X, Y, Z sets) of 3 bytes: 20-bit two's
 complement left-aligned, bit 0 of the last byte marking an X entry and bit 1
 an empty FIFO. A drain reads STATUS and FIFO_ENTRIES (one transaction), then
-exactly FIFO_ENTRIES entries from FIFO_DATA in ONE combined ``i2c_rdwr``
-(smbus2's block reads stop at 32 bytes, a full FIFO is 288). Reading all the
-entries the part reported keeps the FIFO aligned, since the part writes
-whole sets; a transfer that aborted mid-way, or an overrun, can leave the
-head inside a set, and :func:`decode_fifo` then drops words up to the next X
-marker instead of emitting a garbage sample.
+every entry from FIFO_DATA and STATUS again in ONE combined ``i2c_rdwr``
+(smbus2's block reads stop at 32 bytes, a full FIFO is 288; the second STATUS
+read clears the overrun latch, so the next drain's flag covers only the gap
+between reads). A read may end inside a set (the part
+may have written only the X of its newest set): those words are carried to
+the next read and joined with the rest of their set. A transfer that aborted
+mid-way, another reader, or an overrun can leave the head inside a set:
+:func:`decode_fifo` then drops words up to the next X marker instead of
+emitting a garbage sample, and a carry that may have lost its continuation
+(retry or overrun in between) is dropped, not joined.
 """
 from __future__ import annotations
 
@@ -33,21 +37,25 @@ class FifoDecode:
     dropped_sets: int  # partial sets those words belonged to
     resyncs: int  # re-alignments
     empty_words: int  # words with the empty bit (the FIFO ran dry)
+    tail: bytes = b""  # an X (and Y) at the end whose set continues in the FIFO
 
 
-def decode_fifo(raw: bytes) -> FifoDecode:
-    """FIFO_DATA bytes (a multiple of 3) to XYZ counts, re-aligning on the X marker.
+def decode_fifo(raw: bytes, carry: bytes = b"") -> FifoDecode:
+    """FIFO_DATA bytes (whole 3-byte words) to XYZ counts, re-aligning on the X marker.
 
-    Pure: the same bytes replayed from a recording give the same samples.
+    ``carry`` is the ``tail`` of the previous read: the first words of a set
+    whose other words are at the head of this read. Pure: the same bytes
+    replayed from a recording give the same samples.
     """
-    if len(raw) % 3:
-        raise ValueError(f"ADXL355 FIFO data must be whole 3-byte entries, got {len(raw)} bytes")
-    b = np.frombuffer(raw, dtype=np.uint8).reshape(-1, 3)
+    if len(raw) % 3 or len(carry) % 3:
+        raise ValueError(f"ADXL355 FIFO data must be whole 3-byte entries, got {len(raw)} bytes "
+                         f"(+{len(carry)} carried)")
+    b = np.frombuffer(carry + raw, dtype=np.uint8).reshape(-1, 3)
     empty = (b[:, 2] & rm.ADXL355_FIFO_EMPTY) != 0
     n_valid = int(np.argmax(empty)) if empty.any() else len(b)
+    # Everything from the first empty word on is invalid: the FIFO was dry.
+    empty_words = len(b) - n_valid
     b = b[:n_valid]
-    # Everything after the first empty word is invalid: the FIFO was dry.
-    empty_words = len(empty) - n_valid
     v = (b[:, 0].astype(np.int32) << 12) | (b[:, 1].astype(np.int32) << 4) | (b[:, 2].astype(np.int32) >> 4)
     v = (v ^ 0x80000) - 0x80000  # sign-extend 20 bits
     marker = (b[:, 2] & rm.ADXL355_FIFO_X_MARKER) != 0
@@ -56,11 +64,15 @@ def decode_fifo(raw: bytes) -> FifoDecode:
         return FifoDecode(v.reshape(-1, 3), 0, 0, 0, empty_words)
     starts, dropped, dropped_sets, resyncs, i = [], 0, 0, 0, 0
     marks = np.flatnonzero(marker)
+    tail = b""
     while i < m:
         if marker[i] and i + 2 < m and not marker[i + 1] and not marker[i + 2]:
             starts.append(i)
             i += 3
             continue
+        if marker[i] and (i + 1 == m or (i + 2 == m and not marker[i + 1])):
+            tail = b[i:].tobytes()  # the rest of this set is still in the FIFO
+            break
         nxt = marks[marks > i]
         j = int(nxt[0]) if len(nxt) else m
         dropped += j - i
@@ -69,7 +81,7 @@ def decode_fifo(raw: bytes) -> FifoDecode:
         i = j
     idx = np.asarray(starts, dtype=np.int64)
     counts = np.stack([v[idx], v[idx + 1], v[idx + 2]], axis=1) if len(idx) else empty_counts()
-    return FifoDecode(counts.astype(np.int32), dropped, dropped_sets, resyncs, empty_words)
+    return FifoDecode(counts.astype(np.int32), dropped, dropped_sets, resyncs, empty_words, tail)
 
 
 class ADXL355(Accelerometer):
@@ -81,6 +93,9 @@ class ADXL355(Accelerometer):
     def __init__(self, bus, address: int = 0x1D, **kw):
         super().__init__(bus, address, **kw)
         self._scale_mps2 = rm.G0_MPS2 / rm.ADXL355_LSB_PER_G[2]
+        # The X (and Y) words that ended the last read; their set's other
+        # words are at the FIFO's head.
+        self._carry = b""
 
     def _probe(self) -> AccelInfo:
         ids = self.dev.read_regs(R.addr("DEVID_AD"), 4)  # DEVID_AD, DEVID_MST, PARTID, REVID
@@ -139,6 +154,7 @@ class ADXL355(Accelerometer):
                               f"POWER_CTL read back 0x{back[0]:02X} 0x{back[2]:02X} 0x{back[4]:02X} "
                               f"0x{back[5]:02X}")
         self._scale_mps2 = rm.G0_MPS2 / rm.ADXL355_LSB_PER_G[cfg.range_g]
+        self._carry = b""
 
     def _standby(self) -> None:
         self.dev.write_reg(R.addr("POWER_CTL"), rm.ADXL355_POWER_STANDBY)
@@ -148,24 +164,38 @@ class ADXL355(Accelerometer):
 
     def _drain(self) -> AccelBatch:
         status, entries = self.dev.read_regs(R.addr("STATUS"), 2)  # STATUS, FIFO_ENTRIES
-        overrun = bool(status & rm.ADXL355_STATUS_FIFO_OVR)
-        if overrun:
-            self._count("overruns")
+        # STATUS is also read at the end of every FIFO transaction, so this
+        # FIFO_OVR covers only the time since the last read ended.
+        ovr_before = bool(status & rm.ADXL355_STATUS_FIFO_OVR)
         n = min(entries & 0x7F, rm.ADXL355_FIFO_DEPTH)
         if n == 0:
-            return self._empty_batch(overrun, status=status, fifo_entries=0)
+            if ovr_before:
+                self._count("overruns")
+            return self._empty_batch(ovr_before, status=status, fifo_entries=0)
         retries_before = self.dev.counters.retries
         t0 = self.clock.monotonic_ns()
-        raw = self.dev.read_regs(R.addr("FIFO_DATA"), 3 * n)
+        raw, after = self.dev.read_many(((R.addr("FIFO_DATA"), 3 * n), (R.addr("STATUS"), 1)))
         t1 = self.clock.monotonic_ns()
-        dec = decode_fifo(raw)
+        overrun = ovr_before or bool(after[0] & rm.ADXL355_STATUS_FIFO_OVR)
+        if overrun:
+            self._count("overruns")
+        # The carried X (and Y) continue at the FIFO's head unless words were
+        # lost in between: an overrun since the last read drops the oldest
+        # words, a retried read may have lost the words the failed attempt
+        # clocked out. Joining them then could make a garbage sample.
+        retried = self.dev.counters.retries != retries_before
+        carry, self._carry = self._carry, b""
+        lost_carry = bool(carry) and (retried or ovr_before)
+        if lost_carry:
+            carry = b""
+            self._count("dropped_sets")
+        dec = decode_fifo(raw, carry)
+        self._carry = dec.tail
         if dec.resyncs:
             self._count("resyncs", dec.resyncs)
             self._count("dropped_sets", dec.dropped_sets)
         self._count("empty_words", dec.empty_words)
-        # A retried FIFO read may have lost the entries the failed attempt clocked out.
-        retried = self.dev.counters.retries != retries_before
-        return self._batch(t0, t1, dec.counts, self._scale_mps2, overrun, dec.dropped_sets,
+        return self._batch(t0, t1, dec.counts, self._scale_mps2, overrun, dec.dropped_sets + lost_carry,
                            status=status, fifo_entries=n, retried=retried)
 
     def read_temperature_c(self) -> float | None:

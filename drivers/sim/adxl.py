@@ -287,7 +287,13 @@ class SimADXL355(SimAccel):
     regmap = rm.ADXL355
     profile_default = ADXL355_PROFILE
 
-    def __init__(self, world: World, address: int = 0x1D, **kw):
+    def __init__(self, world: World, address: int = 0x1D, *, axis_stagger_ns: int = 0, **kw):
+        # The datasheet does not say when within a conversion the Y and Z words
+        # enter the FIFO; 0 writes a set at once. A positive stagger writes Y
+        # and Z that much after X (and 2x after), so a read can find the newest
+        # set half written, as drivers elsewhere are written to expect.
+        self.axis_stagger_ns = int(axis_stagger_ns)
+        self._stream: list = []  # popped words of a set not yet complete
         super().__init__(world, address, **kw)
 
     def _power_on_reset(self, t_gps_ns: int) -> None:
@@ -296,6 +302,7 @@ class SimADXL355(SimAccel):
         for addr, value in self.regmap.reset_values().items():
             self.regs[addr] = value
         self.fifo: deque = deque()  # entries (3 bytes, axis 0-2, sample record)
+        self._staged: deque = deque()  # (entry time, entry) not yet written
         self._latest = bytes(9)
         self._ovr = False
         self._data_rdy = False
@@ -340,20 +347,35 @@ class SimADXL355(SimAccel):
         raw[:, :, 1] = (words >> 8) & 0xFF
         raw[:, :, 2] = words & 0xFF
         blob = raw.tobytes()
-        fifo = self.fifo
+        stagger, staged, now = self.axis_stagger_ns, self._staged, self._gen_t_gps_ns
         for i in range(len(times)):
             rec = (int(times[i]), true[i], measured[i])
             base = 9 * i
             for axis in range(3):
-                if len(fifo) >= rm.ADXL355_FIFO_DEPTH:
-                    fifo.popleft()  # "FIFO_OVR: the oldest data is lost"
-                    self._ovr = True
-                    self.samples_overwritten += 1
-                fifo.append((blob[base + 3 * axis: base + 3 * axis + 3], axis, rec))
+                entry = (blob[base + 3 * axis: base + 3 * axis + 3], axis, rec)
+                t_entry = rec[0] + axis * stagger
+                if staged or t_entry > now:
+                    staged.append((t_entry, entry))
+                else:
+                    self._write_entry(entry)
         last = raw[-1].copy()
         last[0, 2] &= 0xF0  # XDATA1 has no marker bit
         self._latest = last.tobytes()
         self._data_rdy = True
+
+    def _write_entry(self, entry) -> None:
+        if len(self.fifo) >= rm.ADXL355_FIFO_DEPTH:
+            self.fifo.popleft()  # "FIFO_OVR: the oldest data is lost"
+            self._ovr = True
+            self.samples_overwritten += 1
+        self.fifo.append(entry)
+
+    def _generate(self, t_gps_ns: int) -> None:
+        self._gen_t_gps_ns = t_gps_ns
+        staged = self._staged
+        while staged and staged[0][0] <= t_gps_ns:
+            self._write_entry(staged.popleft()[1])
+        super()._generate(t_gps_ns)
 
     # registers
     def i2c_write(self, data: bytes) -> None:
@@ -428,14 +450,23 @@ class SimADXL355(SimAccel):
 
     def end(self, ok: bool) -> None:
         if ok:
-            # A sample counts as delivered when its X, Y and Z all came out of
-            # one successful transaction, in order: what a correct driver decodes.
-            popped, recs = self._txn_popped, []
-            for i in range(len(popped) - 2):
+            # A sample counts as delivered when its X, Y and Z came out in order
+            # in successful transactions with no failed one in between (a set
+            # may span two reads): what a correct driver can decode.
+            popped, recs = self._stream + self._txn_popped, []
+            i = 0
+            while i < len(popped) - 2:
                 a, b, c = popped[i], popped[i + 1], popped[i + 2]
                 if a[1] == 0 and b[1] == 1 and c[1] == 2 and a[2] is b[2] is c[2]:
                     recs.append(a[2])
+                    i += 3
+                else:
+                    i += 1
+            rest = popped[i:]
+            self._stream = rest if rest and rest[0][1] == 0 and all(r[2] is rest[0][2] for r in rest) else []
             self._deliver(recs)
+        elif self._txn_popped:
+            self._stream = []  # words were lost with the failed transfer
         self._txn_popped = []
 
     # DRDY

@@ -32,10 +32,21 @@ def step(world, bus, seconds):
     world.advance_to(bus.now_gps_ns() + int(seconds * 1e9))
 
 
-def assert_samples_are_true(batch, delivered, lsb_mps2):
-    """Each sample handed out is a real one, in order: no garbage, no duplicates."""
-    assert len(batch) == len(delivered.t_gps_ns)
-    assert np.all(np.abs(batch.accel_mps2 - delivered.measured_mps2) <= 0.51 * lsb_mps2 + 1e-12)
+def assert_samples_are_true(batch, delivered, lsb_mps2, max_missing=0):
+    """Each sample handed out is a real one, in order, none twice: the batch is
+    a subsequence of the sets the twin delivered (all of them when
+    ``max_missing`` is 0). Returns how many delivered sets the driver dropped."""
+    got, want = batch.accel_mps2, delivered.measured_mps2
+    tol = 0.51 * lsb_mps2 + 1e-12
+    j = 0
+    for row in got:
+        while j < len(want) and not np.all(np.abs(row - want[j]) <= tol):
+            j += 1
+        assert j < len(want), "the driver handed out a sample the sensor never made"
+        j += 1
+    missing = len(want) - len(got)
+    assert 0 <= missing <= max_missing
+    return missing
 
 
 # -- decoding, pure ----------------------------------------------------------------
@@ -57,7 +68,17 @@ def test_decode_resyncs_on_the_x_marker_and_drops_partial_sets():
     raw = word(98) + word(99) + good[:9] + word(10, x=True) + word(11) + good[9:] + word(12, x=True) + word(13)
     d = decode_fifo(raw)
     assert d.counts.tolist() == [list(s) for s in sets]
-    assert (d.resyncs, d.dropped_words, d.dropped_sets) == (3, 6, 3)
+    assert (d.resyncs, d.dropped_words, d.dropped_sets) == (2, 4, 2)
+    assert d.tail == word(12, x=True) + word(13)  # may continue in the next read
+
+
+def test_decode_carries_a_split_set_to_the_next_read():
+    first = word(1, x=True) + word(2) + word(3) + word(4, x=True) + word(5)
+    d1 = decode_fifo(first)
+    assert d1.counts.tolist() == [[1, 2, 3]] and d1.tail == word(4, x=True) + word(5)
+    assert d1.resyncs == 0 and d1.dropped_sets == 0
+    d2 = decode_fifo(word(6) + word(7, x=True) + word(8) + word(9), d1.tail)
+    assert d2.counts.tolist() == [[4, 5, 6], [7, 8, 9]] and d2.tail == b""
 
 
 def test_decode_stops_at_the_empty_bit():
@@ -106,13 +127,15 @@ def test_error_bursts_are_retried_counted_and_never_yield_garbage(part, odr, clo
     twin.take_delivered()
     n = 0
     lsb = LSB355 if part == "adxl355" else G / 256
+    missing = 0
     for _ in range(200):
         step(world, bus, 0.003)
         b = acc.read_fifo()  # must not raise: every burst is shorter than the bound
-        assert_samples_are_true(b, twin.take_delivered(), lsb)
+        missing += assert_samples_are_true(b, twin.take_delivered(), lsb, max_missing=3)
         n += len(b)
     c = acc.counters
     assert c.retries > 5 and c.io_errors == 0
+    assert missing <= c.retries + c.overruns  # a carried half set dropped per retry at most
     assert n > 0.9 * odr * 0.6 * 0.99
 
 
@@ -122,11 +145,13 @@ def test_aborted_fifo_reads_leave_the_head_inside_a_set_and_the_driver_resyncs()
     acc.probe()
     acc.configure(2, 4000)
     twin.take_delivered()
+    missing = 0
     for _ in range(120):
         step(world, bus, 0.003)
         b = acc.read_fifo()
-        assert_samples_are_true(b, twin.take_delivered(), LSB355)
+        missing += assert_samples_are_true(b, twin.take_delivered(), LSB355, max_missing=3)
     c = acc.counters
+    assert missing <= c.retries
     assert c.resyncs > 0 and c.dropped_sets >= c.resyncs and c.io_errors == 0
 
 
@@ -192,7 +217,9 @@ def test_head_inside_a_set_resyncs_on_the_x_marker_then_overrun_stays_clean():
     step(world, bus, 0.003)
     b = acc.read_fifo()
     assert not b.overrun and b.dropped_sets == 1  # the Y, Z of the lost X
-    assert_samples_are_true(b, twin.take_delivered(), LSB355)
+    # The twin cannot tell readers apart: it counts the set whose X the other
+    # reader took as delivered, the driver (rightly) cannot decode it.
+    assert assert_samples_are_true(b, twin.take_delivered(), LSB355, max_missing=1) == 1
     # Misalign again, then let it overrun: the part drops its oldest entries
     # one by one ("the oldest data is lost"), so a full FIFO starts on an X
     # again; whatever the head, no sample handed out may be garbage.
@@ -202,7 +229,7 @@ def test_head_inside_a_set_resyncs_on_the_x_marker_then_overrun_stays_clean():
     step(world, bus, 0.05)
     b = acc.read_fifo()
     assert b.overrun and len(b) <= 32
-    assert_samples_are_true(b, twin.take_delivered(), LSB355)
+    assert_samples_are_true(b, twin.take_delivered(), LSB355, max_missing=1)
     c = acc.counters
     assert c.overruns == 1 and c.resyncs >= 1
 
@@ -239,3 +266,32 @@ def test_a_part_that_reset_itself_is_found_in_standby_and_configured_again():
     b = acc.read_fifo()
     assert len(b) > 10 and not acc.stuck
     assert twin.regs[0x2C] & 0x03 == 0b10  # +-4 g again
+
+
+# -- sets written axis by axis ----------------------------------------------------------------
+
+def test_reads_that_end_inside_a_set_lose_nothing():
+    world = World(seed=41)
+    bus = SimI2CBus(world, clock_hz=1_000_000)
+    twin = bus.attach(SimADXL355(world, axis_stagger_ns=80_000))
+    acc = ADXL355(bus, 0x1D, clock=bus.clock)
+    acc.probe()
+    acc.configure(2, 4000)
+    twin.take_delivered()
+    split, total = 0, 0
+    rng = np.random.default_rng(0)
+    for _ in range(250):
+        step(world, bus, float(rng.uniform(0.0005, 0.004)))  # well inside the 8 ms FIFO
+        b = acc.read_fifo()
+        assert_samples_are_true(b, twin.take_delivered(), LSB355)  # every set, exactly
+        split += b.extra.get("fifo_entries", 0) % 3 != 0
+        total += len(b)
+    c = acc.counters
+    assert split > 20 and c.overruns == 0 and c.resyncs == 0 and c.dropped_sets == 0
+    assert total >= twin.samples_generated - 1  # only the newest, half-written set is pending
+    # Now drain too slowly: overruns drop single words, heads land anywhere
+    # in a set, and still no sample handed out is garbage.
+    for _ in range(60):
+        step(world, bus, float(rng.uniform(0.006, 0.012)))
+        assert_samples_are_true(acc.read_fifo(), twin.take_delivered(), LSB355, max_missing=2)
+    assert acc.counters.overruns > 10 and acc.counters.resyncs > 0

@@ -306,3 +306,18 @@ def test_adxl345_data_ready_edges_only_in_bypass(rig345):
     bus.write_byte_data(A345, 0x38, 0x80)
     with pytest.raises(ValueError, match="level"):
         twin.drdy_edge_times_gps_ns(t, t + 100 * MS)
+
+
+def test_adxl355_axis_stagger_leaves_the_newest_set_half_written():
+    world = World(seed=13)
+    bus = SimI2CBus(world, latency=NoLatency())
+    twin = bus.attach(SimADXL355(world, odr_error=0.0, axis_stagger_ns=100_000))
+    bus.write_byte_data(A355, 0x2D, 0x00)
+    t_on = bus.now_gps_ns()
+    first = twin.sample_times_gps_ns(t_on, t_on + 10 * MS)[0]
+    world.advance_to(first + 50_000)  # X written, Y not yet
+    assert rd(bus, A355, 0x05, 1)[0] == 1
+    world.advance_to(first + 150_000)
+    assert rd(bus, A355, 0x05, 1)[0] == 2
+    world.advance_to(first + 240_000)  # Z written; the next X comes at +250 us
+    assert rd(bus, A355, 0x05, 1)[0] == 3
