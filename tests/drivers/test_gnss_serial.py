@@ -175,3 +175,19 @@ def test_replay_of_a_capture_file(world, rx):
         assert {f.fix_type for f in p.fixes()} == {FixType.RTK_FLOAT}
     finally:
         p.close()
+
+
+def test_simulated_time_read_clock_shares_the_pps_timebase(world, rx):
+    from drivers.sim.receiver import SimReadClock
+    p = Pipeline(rx.port_path, clock_ns=SimReadClock(world))
+    try:
+        for k in range(1, 11):  # 1 s of simulated time in 100 ms steps
+            world.advance_to(world.t0_gps_ns + k * 100_000_000)
+            rx.emit_until(world.t_gps_ns)
+            n = 2 * k + 1
+            assert p.pump(lambda p: len(p.fixes()) >= n)
+        for f in p.fixes():
+            lag_ns = f.t_mono_ns - world.host_mono_ns(f.t_gps_ns)
+            assert 0 < lag_ns < 120_000_000  # read after the epoch, within a step + latency
+    finally:
+        p.close()
