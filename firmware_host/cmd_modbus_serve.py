@@ -76,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
     source = SyntheticSource(rate_hz=args.rate_hz, evaluator=AlarmEvaluator(export.thresholds))
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    live.publish(source.snapshot(0))  # so the first client to connect already sees data
     export.start()
     where = [f"tcp {export.tcp_address[0]}:{export.tcp_address[1]}"] if export.tcp_address else []
     if args.rtu_port:
@@ -83,13 +84,14 @@ def run(args: argparse.Namespace) -> int:
     print(f"midspan modbus-serve: serving {', '.join(where)} (word order {args.word_order})", flush=True)
     deadline = None if args.duration_s is None else time.monotonic() + args.duration_s
     period = 1.0 / args.rate_hz
-    k, t_next = 0, time.monotonic()
+    k, t_next = 1, time.monotonic()
     try:
         while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
+            t_next += period
+            if stop.wait(max(0.0, t_next - time.monotonic())):
+                break
             live.publish(source.snapshot(k))
             k += 1
-            t_next += period
-            stop.wait(max(0.0, t_next - time.monotonic()))
     except KeyboardInterrupt:
         pass
     finally:
