@@ -152,7 +152,7 @@ class Accelerometer(abc.ABC):
         try:
             return self._probe()
         except DeviceIOError as e:
-            raise DeviceNotFound(f"no {self.part} answers on {self.dev.where}: {e}") from e
+            raise DeviceNotFound(f"no {self.part} answers: {e}") from e
 
     def configure(self, range_g: float, odr_hz: float, hpf: float | None = None) -> AccelConfig:
         """Range (+-g), output data rate (Hz, a table value), high-pass corner
