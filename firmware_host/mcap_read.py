@@ -65,6 +65,10 @@ class TopicSummary:
     first_log_ns: int | None = None
     last_log_ns: int | None = None
     payload_bytes: int = 0
+    # messages the recorder numbered but that are not in the files (dropped on a
+    # full or read-only disk, lost in a failed chunk, or in a file not given)
+    missing: int = 0
+    _last_seq: int = 0
 
     @property
     def duration_s(self) -> float:
@@ -104,7 +108,8 @@ class RecordingSummary:
         return {
             "duration_s": self.duration_s,
             "first_log_ns": self.first_log_ns, "last_log_ns": self.last_log_ns,
-            "topics": {t: {"count": s.count, "rate_hz": s.rate_hz, "first_log_ns": s.first_log_ns,
+            "topics": {t: {"count": s.count, "rate_hz": s.rate_hz, "missing": s.missing,
+                           "first_log_ns": s.first_log_ns,
                            "last_log_ns": s.last_log_ns, "payload_bytes": s.payload_bytes}
                        for t, s in sorted(self.topics.items())},
             "files": [{"path": f.path, "complete": f.complete, "error": f.error,
@@ -254,6 +259,9 @@ def summarize(paths: str | os.PathLike | Iterable[str | os.PathLike], *,
                 s = out.topics[topic] = TopicSummary()
             s.count += 1
             s.payload_bytes += len(rec.data)
+            if rec.sequence > s._last_seq + 1 and s._last_seq:
+                s.missing += rec.sequence - s._last_seq - 1
+            s._last_seq = rec.sequence  # a lower number: a new recorder run started over
             t = rec.log_time
             if s.first_log_ns is None or t < s.first_log_ns:
                 s.first_log_ns = t

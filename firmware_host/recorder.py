@@ -264,7 +264,7 @@ class Recorder:
             seq = self._sequence[topic] = self._sequence.get(topic, 0) + 1
             self._writer.add_message(self._channels[topic], log_ns, data, log_ns, seq)
         except OSError as exc:  # a full chunk was being written out
-            self._drop(topic)
+            self.stats.dropped[topic] = self.stats.dropped.get(topic, 0) + 1
             self._fail(exc, f"cannot write {self._path}")
             return False
         p = self._pending.setdefault(topic, [0, 0])
@@ -285,6 +285,8 @@ class Recorder:
 
     def _drop(self, topic: str) -> None:
         self.stats.dropped[topic] = self.stats.dropped.get(topic, 0) + 1
+        # a dropped message still takes its sequence number: the gap shows in the file
+        self._sequence[topic] = self._sequence.get(topic, 0) + 1
 
     def _flush(self) -> None:
         assert self._writer is not None

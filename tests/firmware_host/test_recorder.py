@@ -276,6 +276,8 @@ def test_stops_writing_when_nothing_is_left_to_delete_and_recovers(tmp_path):
     summ = mcap_read.summarize(tmp_path)
     assert len(summ.files) == 2 and all(f.complete for f in summ.files)
     assert summ.topics["/fusion/state"].count == rec.stats.messages["/fusion/state"]
+    # every dropped message left a hole in the sequence numbers a reader can count
+    assert summ.topics["/fusion/state"].missing == rec.stats.dropped["/fusion/state"]
 
 
 # ---------------------------------------------------------------- real filesystems
@@ -353,6 +355,7 @@ def test_read_only_filesystem_then_writable_again(tmpfs):
     summ = mcap_read.summarize(mnt / "rec")
     assert len(summ.files) == 2
     assert summ.topics["/fusion/state"].count == rec.stats.messages["/fusion/state"] >= 400
+    assert summ.topics["/fusion/state"].missing == rec.stats.dropped["/fusion/state"]
 
 
 def test_read_only_folder_from_the_start(tmpfs):
