@@ -63,6 +63,33 @@ def _as_int(name: str, value) -> int:
     return int(value)
 
 
+class _MessageStream:
+    """One kind of receiver message, as a clock of its own for the no-PPS fallback.
+
+    Each message read at host r with epoch e says GPS(t) >= e + (t - r)
+    (messages come after their epoch): the newest messages' lower latency
+    envelope plus the smallest delay seen while PPS was locked estimates GPS
+    time; its error against PPS, measured on the same messages, is its sigma.
+    """
+
+    def __init__(self, latency_ns: float, sigma_ns: float):
+        self.msgs: deque[tuple[int, int]] = deque(maxlen=64)  # (read t_mono_ns, epoch t_gps_ns)
+        self.lat: deque[float] = deque(maxlen=64)
+        self.err: deque[float] = deque(maxlen=64)
+        self.floor_sigma = (float(latency_ns), float(sigma_ns))  # declared until calibrated
+
+    def estimate(self, t: int, latency: float, scale: float) -> float:
+        return max(e + (t - r) * scale for r, e in self.msgs) + latency
+
+    def calibrate(self, r: int, e: int, t_pps: int, scale: float) -> None:
+        self.lat.append(float(t_pps - e))
+        if len(self.lat) >= 4:
+            floor = min(self.lat)
+            self.err.append(self.estimate(r, floor, scale) - t_pps)
+            rms = math.sqrt(sum(x * x for x in self.err) / len(self.err))
+            self.floor_sigma = (floor, max(rms, _MSG_SIGMA_FLOOR_NS))
+
+
 class PpsClock:
     """Host CLOCK_MONOTONIC to GPS time. See the module docstring for the model.
 
@@ -122,10 +149,8 @@ class PpsClock:
 
         # labels: (read time minus the epoch's sub-second, GPS second)
         self._labels: deque[tuple[int, int]] = deque(maxlen=int(label_votes))
-        self._msg: deque[tuple[int, int]] = deque(maxlen=64)  # (read t_mono_ns, epoch t_gps_ns)
+        self._streams: dict[str, _MessageStream] = {}  # per message kind, for the fallback
         self._K: int | None = None
-        self._lat: deque[float] = deque(maxlen=64)  # message latencies seen while locked
-        self._msg_latency = (float(self.message_latency_ns), self.message_sigma_ns)  # (floor, sigma)
 
         self.edges_accepted = 0
         self.edges_rejected = 0
@@ -235,30 +260,32 @@ class PpsClock:
         return True
 
     # ----------------------------------------------------------------- labels
-    def add_epoch(self, t_mono_ns: int, t_gps_ns: int) -> None:
-        """A receiver epoch ``t_gps_ns`` (GPS time, no leap seconds) read at host ``t_mono_ns``."""
+    def add_epoch(self, t_mono_ns: int, t_gps_ns: int, source: str = "epoch") -> None:
+        """A receiver epoch ``t_gps_ns`` (GPS time, no leap seconds) read at host ``t_mono_ns``.
+
+        ``source`` names the message stream (e.g. "NAV-PVT", "ZDA"): each
+        stream's delay is calibrated on its own for the no-PPS fallback.
+        """
         r = _as_int("label t_mono_ns", t_mono_ns)
         e = _as_int("label t_gps_ns", t_gps_ns)
         if e < 0:
             raise TimeSyncError(f"label t_gps_ns={e} is before the GPS epoch")
         sec, frac = divmod(e, NS_PER_S)
         self._labels.append((r - frac, sec))
-        self._msg.append((r, e))
+        st = self._streams.get(source)
+        if st is None:
+            st = self._streams[source] = _MessageStream(self.message_latency_ns, self.message_sigma_ns)
+        st.msgs.append((r, e))
         self.labels_used += 1
         self._revote(newest=True)
         if self._K is not None and self._pps_state(r) is ClockState.LOCKED:
-            # calibrate the message delay after its epoch, for the no-PPS fallback
-            self._lat.append(float(self._pps_gps(r)[0] - e))
-            if len(self._lat) >= 4:
-                lat = np.asarray(self._lat)
-                floor = float(lat.min())
-                self._msg_latency = (floor, max(float(np.percentile(lat, 95)) - floor, _MSG_SIGMA_FLOOR_NS))
+            st.calibrate(r, e, self._pps_gps(r)[0], self._scale)
 
     def add_time_pulse(self, t_mono_ns: int, t_gps_pulse_ns: int) -> None:
         """UBX TIM-TP read at ``t_mono_ns`` describing the next pulse at ``t_gps_pulse_ns``."""
         p = _as_int("TIM-TP t_gps_pulse_ns", t_gps_pulse_ns)
         # TIM-TP goes out just after a pulse and names the next: it labels the one before
-        self.add_epoch(t_mono_ns, p - NS_PER_S)
+        self.add_epoch(t_mono_ns, p - NS_PER_S, source="TIM-TP")
 
     def _pulse_of_label(self, r: int) -> int:
         per = NS_PER_S + self._x[1]
@@ -313,18 +340,18 @@ class PpsClock:
         return ClockState.UNLOCKED if age > 2 * self.holdover_after_ns else ClockState.LOCKING
 
     def _msg_gps(self, t: int) -> tuple[int, float] | None:
-        if not self._msg:
-            return None
-        per_scale = 1.0
-        if self._m_ref is not None and self._consecutive >= 2:
-            per_scale = NS_PER_S / (NS_PER_S + self._x[1])
-        # lower latency envelope: each message bounds GPS(t) from below
-        best = max(e + (t - r) * per_scale for r, e in self._msg)
-        latency, sigma = self._msg_latency
-        # the rate error between the newest message and t adds to the declared spread
-        freq_sigma_ns_per_s = 1e3 if per_scale != 1.0 else self.max_freq_ppm * 1e3
-        sigma += abs(t - self._msg[-1][0]) / NS_PER_S * freq_sigma_ns_per_s
-        return int(round(best + latency)), sigma
+        """The best message stream's estimate at host t: (GPS ns, sigma)."""
+        known = self._m_ref is not None and self._consecutive >= 2
+        scale = self._scale if known else 1.0
+        # the rate error between a stream's newest message and t adds to its spread
+        freq_sigma_ns_per_s = 1e3 if known else self.max_freq_ppm * 1e3
+        best = None
+        for st in self._streams.values():
+            latency, sigma = st.floor_sigma
+            sigma += abs(t - st.msgs[-1][0]) / NS_PER_S * freq_sigma_ns_per_s
+            if best is None or sigma < best[1]:
+                best = (int(round(st.estimate(t, latency, scale))), sigma)
+        return best
 
     def to_gps_ns(self, t_mono_ns: int) -> GpsTime:
         """GPS time of a host monotonic instant, with its 1-sigma and what it rests on.
@@ -406,5 +433,6 @@ class PpsClock:
             edges_accepted=self.edges_accepted, edges_rejected=self.edges_rejected,
             pulses_missed=self.pulses_missed, labels_used=self.labels_used,
             labels_conflicting=self.labels_conflicting, relocks=self.relocks,
-            message_latency_ns=float(min(self._lat)) if self._lat else None,
+            message_latency_ns=min((st.floor_sigma[0] for st in self._streams.values() if st.lat),
+                                   default=None),
             last_edge_mono_ns=self._m_ref)
