@@ -62,7 +62,7 @@ class ADXL345(Accelerometer):
             raise ValueError(f"{self.where}: the ADXL345 has no high-pass filter (hpf must be None)")
         if range_g not in rm.ADXL345_RANGE_CODE:
             raise ValueError(f"{self.where}: range +-{range_g!r} g is not one of +-2, 4, 8, 16 g")
-        code = rm.odr_code(rm.ADXL345_ODR_HZ, float(odr_hz), self.where)
+        code = rm.odr_code(rm.ADXL345_ODR_HZ, odr_hz, self.where)
         return AccelConfig(int(range_g), rm.ADXL345_ODR_HZ[code], None)
 
     def _apply(self, cfg: AccelConfig) -> None:

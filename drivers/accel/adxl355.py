@@ -116,10 +116,12 @@ class ADXL355(Accelerometer):
     def _validate(self, range_g, odr_hz, hpf) -> AccelConfig:
         if range_g not in rm.ADXL355_RANGE_CODE:
             raise ValueError(f"{self.where}: range +-{range_g!r} g is not one of +-2, 4, 8 g")
-        code = rm.odr_code(rm.ADXL355_ODR_HZ, float(odr_hz), self.where)
+        code = rm.odr_code(rm.ADXL355_ODR_HZ, odr_hz, self.where)
         odr = rm.ADXL355_ODR_HZ[code]
         hpf_hz = None
         if hpf is not None:
+            if isinstance(hpf, bool) or not isinstance(hpf, (int, float)):
+                raise ValueError(f"{self.where}: high-pass corner {hpf!r} must be a number of Hz or None")
             hpf_hz = rm.ADXL355_HPF_CORNER_PER_ODR[self._hpf_code(odr, float(hpf))] * odr
         return AccelConfig(int(range_g), odr, hpf_hz)
 

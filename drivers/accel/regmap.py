@@ -159,6 +159,10 @@ ADDRESSES = (0x1D, 0x53)
 
 def odr_code(table: dict[int, float], odr_hz: float, part: str) -> int:
     """The code of a table rate within 1 % of ``odr_hz`` (3.9 finds 3.906)."""
+    try:
+        odr_hz = float(odr_hz)
+    except (TypeError, ValueError):
+        raise ValueError(f"{part}: output data rate {odr_hz!r} is not a number of Hz") from None
     for code, rate in table.items():
         if abs(rate - odr_hz) <= 0.01 * rate:
             return code

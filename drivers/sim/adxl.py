@@ -80,7 +80,8 @@ class SimAccel:
     def __init__(self, world: World, address: int, *, profile: AccelProfile | None = None,
                  odr_error: float | None = None, temperature_c: float = 25.0,
                  bias_mps2: tuple[float, float, float] | None = None,
-                 scale: tuple[float, float, float] | None = None):
+                 scale: tuple[float, float, float] | None = None,
+                 truth_limit: int = 1_000_000):
         self.world = world
         self.address = int(address)
         self.name = f"{self.part}@0x{self.address:02x}"
@@ -100,6 +101,12 @@ class SimAccel:
         self._t_gps_ns = world.t_gps_ns  # how far the model has been brought up to date
         self._powered = True
         self._txn_popped: list = []
+        # Delivered-sample truth waits here for take_delivered(); beyond
+        # truth_limit sets the oldest are dropped (and counted) so a long run
+        # that never asks does not grow without bound.
+        self.truth_limit = int(truth_limit)
+        self.truth_dropped = 0
+        self._deliv_n = 0
         self._deliv_t: list[np.ndarray] = []
         self._deliv_true: list[np.ndarray] = []
         self._deliv_meas: list[np.ndarray] = []
@@ -262,13 +269,22 @@ class SimAccel:
         else:
             d = Delivered(np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)))
         self._deliv_t, self._deliv_true, self._deliv_meas = [], [], []
+        self._deliv_n = 0
         return d
 
     def _deliver(self, records: list[tuple]) -> None:
-        if records:
-            self._deliv_t.append(np.array([r[0] for r in records], dtype=np.int64))
-            self._deliv_true.append(np.array([r[1] for r in records]).reshape(-1, 3))
-            self._deliv_meas.append(np.array([r[2] for r in records]).reshape(-1, 3))
+        if not records:
+            return
+        self._deliv_t.append(np.array([r[0] for r in records], dtype=np.int64))
+        self._deliv_true.append(np.array([r[1] for r in records]).reshape(-1, 3))
+        self._deliv_meas.append(np.array([r[2] for r in records]).reshape(-1, 3))
+        self._deliv_n += len(records)
+        while self._deliv_n > self.truth_limit and len(self._deliv_t) > 1:
+            n = len(self._deliv_t.pop(0))
+            self._deliv_true.pop(0)
+            self._deliv_meas.pop(0)
+            self._deliv_n -= n
+            self.truth_dropped += n
 
     # -- the bus side -------------------------------------------------------------
     def present(self, t_gps_ns: int) -> bool:
@@ -327,7 +343,9 @@ class SimADXL355(SimAccel):
         # First-order digital high-pass at the configured corner, per axis.
         fc = rm.ADXL355_HPF_CORNER_PER_ODR.get(code, 0.0) * self._nominal_odr_hz()
         a = 1.0 / (1.0 + 2.0 * math.pi * fc / self.actual_odr_hz)
-        x_prev, y_prev = self._hpf_state if self._hpf_state is not None else (measured[0], np.zeros(3))
+        # The filter starts from rest when measurement starts, so a constant
+        # input (gravity) first passes and then decays with the corner's time constant.
+        x_prev, y_prev = self._hpf_state if self._hpf_state is not None else (np.zeros(3), np.zeros(3))
         out = np.empty_like(measured)
         for i in range(len(measured)):
             y_prev = a * (y_prev + measured[i] - x_prev)
@@ -401,6 +419,7 @@ class SimADXL355(SimAccel):
             if was_measuring and not self._measuring():
                 self._end_run(t)
             elif not was_measuring and self._measuring():
+                self._hpf_state = None
                 self._start_run(t)
         elif addr == 0x28 and self._measuring() and (value & 0x0F) != old_odr:
             self._start_run(t)
