@@ -1,0 +1,171 @@
+"""The appliance's loop: acquire from the devices, process, publish, supervise.
+
+Two schedules run the same code. ``run_stepped`` (``simulate`` without
+``--realtime``) advances the simulated world tick by tick and polls the
+devices in between, as fast as the CPU allows. ``run_threaded`` (``run``
+and ``simulate --realtime``) gives acquisition its own thread, so the FIFO
+is drained and every PPS edge taken on time however long processing takes;
+the values cross to the processing loop through a queue, in read order.
+"""
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from typing import Callable
+
+from drivers.types import AccelBatch, Edge, RawBytes
+
+from .devices import AccelDevice, DrdyEdges, EdgeDevice, FailedRead, GnssDevice
+from .processor import Processor
+
+log = logging.getLogger(__name__)
+NS = 1_000_000_000
+
+
+class Appliance:
+    def __init__(self, processor: Processor, accel: AccelDevice, gnss: GnssDevice,
+                 pps: EdgeDevice | None = None, drdy: EdgeDevice | None = None, *,
+                 clock_ns: Callable[[], int] = time.monotonic_ns, notify=None, truth_times=None):
+        self.proc = processor
+        self.accel, self.gnss, self.pps, self.drdy = accel, gnss, pps, drdy
+        self.devices = [d for d in (accel, gnss, pps, drdy) if d is not None]
+        self._clock = clock_ns
+        self.notify = notify
+        self.truth_times = truth_times  # simulation: list the rig fills with true sample times per read
+        self.ticks = 0
+        self._next_supervise_ns = 0
+        self.stopped_by = ""
+
+    # -------------------------------------------------------------- one round
+    def acquire(self) -> list[tuple[str, object]]:
+        """Poll every device once; (kind, value) in the order read."""
+        out: list[tuple[str, object]] = []
+        for v in self.accel.poll():
+            out.append(("accel", v))
+        if self.drdy is not None:
+            edges = self.drdy.poll()
+            if edges:
+                out.append(("drdy", DrdyEdges(tuple(e.t_mono_ns for e in edges))))
+        for v in self.gnss.poll():
+            out.append(("gnss", v))
+        if self.pps is not None:
+            for e in self.pps.poll():
+                out.append(("pps", e))
+        return out
+
+    def feed(self, items) -> None:
+        p = self.proc
+        for kind, v in items:
+            if kind == "accel":
+                if isinstance(v, AccelBatch):
+                    truth = None
+                    if self.truth_times is not None and self.truth_times:
+                        truth = self.truth_times.pop(0)
+                    p.on_accel(v, truth)
+                elif isinstance(v, FailedRead):
+                    p.on_failed_read(v.t_mono_start_ns, v.t_mono_ns)
+            elif kind == "gnss" and isinstance(v, RawBytes):
+                p.on_gnss_bytes(v)
+            elif kind == "pps" and isinstance(v, Edge):
+                p.on_pps(v)
+            elif kind == "drdy":
+                p.on_drdy_mono(v.t_mono_ns)
+
+    def supervise(self, now_ns: int) -> None:
+        """Hand each device's health to the processor (for /health) and ping the watchdog."""
+        if now_ns < self._next_supervise_ns:
+            return
+        self._next_supervise_ns = now_ns + NS
+        for d in self.devices:
+            h = d.health
+            self.proc.set_device_health(d.name, h.state, h.reason, **d.counters())
+        if self.notify is not None:
+            self.notify.watchdog()
+
+    # ------------------------------------------------------------ schedules
+    def run_stepped(self, rig, duration_s: float, tick_s: float, stop: threading.Event | None = None,
+                    progress: Callable[[float], None] | None = None) -> None:
+        """Simulated time, as fast as the CPU allows (no threads, reproducible)."""
+        t0 = rig.world.t_gps_ns
+        n = int(round(duration_s / tick_s))
+        step_ns = int(round(tick_s * NS))
+        for k in range(1, n + 1):
+            if stop is not None and stop.is_set():
+                self.stopped_by = "signal"
+                break
+            rig.advance(t0 + k * step_ns)
+            self.feed(self.acquire())
+            now = rig.host_now_ns()
+            self.proc.step(now)
+            self.supervise(now)
+            self.ticks += 1
+            if progress is not None and k % max(1, int(1.0 / tick_s)) == 0:
+                progress(k * tick_s)
+
+    def run_threaded(self, stop: threading.Event, tick_s: float, duration_s: float | None = None,
+                     before_poll: Callable[[], None] | None = None) -> None:
+        """Wall-clock time: acquisition in its own thread, processing here."""
+        q: queue.Queue = queue.Queue(maxsize=10_000)
+        errors: list[BaseException] = []
+
+        def acquisition() -> None:
+            next_t = time.monotonic()
+            try:
+                while not stop.is_set():
+                    if before_poll is not None:
+                        before_poll()
+                    items = self.acquire()
+                    if items:
+                        q.put(items)
+                    next_t += tick_s
+                    delay = next_t - time.monotonic()
+                    if delay > 0:
+                        stop.wait(delay)
+                    else:
+                        next_t = time.monotonic()  # fell behind: do not burst to catch up
+            except BaseException as exc:  # noqa: BLE001 - reported to the main loop
+                errors.append(exc)
+                stop.set()
+
+        th = threading.Thread(target=acquisition, name="midspan-acquisition", daemon=True)
+        th.start()
+        end = None if duration_s is None else time.monotonic() + duration_s
+        try:
+            while not stop.is_set():
+                try:
+                    items = q.get(timeout=0.2)
+                except queue.Empty:
+                    items = []
+                self.feed(items)
+                while True:  # drain what piled up
+                    try:
+                        self.feed(q.get_nowait())
+                    except queue.Empty:
+                        break
+                now = self._clock()
+                self.proc.step(now)
+                self.supervise(now)
+                self.ticks += 1
+                if end is not None and time.monotonic() >= end:
+                    self.stopped_by = "duration"
+                    break
+        finally:
+            stop.set()
+            th.join(timeout=2.0)
+            while True:
+                try:
+                    self.feed(q.get_nowait())
+                except queue.Empty:
+                    break
+        if errors:
+            raise errors[0]
+
+    def close(self) -> None:
+        for d in self.devices:
+            try:
+                d.close()
+            except Exception:  # noqa: BLE001 - closing must go on for the others
+                log.exception("closing %s", d.name)
+        self.proc.finish()

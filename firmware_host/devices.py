@@ -1,0 +1,250 @@
+"""Supervised devices: each wraps one driver, reopens it with back-off when it
+fails, keeps a health state (ok / degraded / failed, with the reason) and
+hands out plain values for the processor.
+
+Nothing here knows whether the driver talks to hardware or to a simulated
+twin: the appliance builds the drivers (``firmware_host.backends``) and these
+wrappers only call their public methods. Not thread-safe: one acquisition
+loop polls them.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+from drivers.errors import DriverError
+from drivers.types import RawBytes
+
+OK, DEGRADED, FAILED = "ok", "degraded", "failed"
+
+
+@dataclass(frozen=True, slots=True)
+class FailedRead:
+    """A FIFO read that raised: its samples are lost and become a counted gap."""
+
+    t_mono_start_ns: int
+    t_mono_ns: int
+    error: str
+
+
+@dataclass(frozen=True, slots=True)
+class DrdyEdges:
+    """DRDY edges of one poll, host monotonic ns (recorded as one message)."""
+
+    t_mono_ns: tuple[int, ...]
+
+
+@dataclass
+class Backoff:
+    """Retry delays doubling from ``first_s`` up to ``max_s``."""
+
+    first_s: float = 0.5
+    max_s: float = 30.0
+    delay_s: float = 0.0
+    next_ns: int = 0
+
+    def failed(self, now_ns: int) -> None:
+        self.delay_s = self.first_s if self.delay_s == 0 else min(self.max_s, 2 * self.delay_s)
+        self.next_ns = now_ns + int(self.delay_s * 1e9)
+
+    def reset(self) -> None:
+        self.delay_s = 0.0
+        self.next_ns = 0
+
+    def due(self, now_ns: int) -> bool:
+        return now_ns >= self.next_ns
+
+
+@dataclass
+class Health:
+    state: str = FAILED
+    reason: str = "not opened yet"
+    since_ns: int = 0
+    extra: dict = field(default_factory=dict)
+
+    def set(self, state: str, reason: str, now_ns: int) -> bool:
+        """Change the state; True if it changed (a fault began or ended)."""
+        changed = (state, reason) != (self.state, self.reason)
+        if changed:
+            self.state, self.reason, self.since_ns = state, reason, now_ns
+        return changed
+
+
+class AccelDevice:
+    """The accelerometer: probe, configure, drain the FIFO; reopen on failure."""
+
+    name = "accel"
+
+    def __init__(self, make: Callable[[], object], *, range_g: float, odr_hz: float,
+                 hpf_hz: float | None = None, clock_ns: Callable[[], int] = time.monotonic_ns,
+                 fail_after_s: float = 2.0, on_delivered: Callable[[object], None] | None = None):
+        self._make = make
+        self.range_g, self.odr_hz, self.hpf_hz = range_g, odr_hz, hpf_hz
+        self._clock = clock_ns
+        self.fail_after_ns = int(fail_after_s * 1e9)
+        self.driver = None
+        self.info = None
+        self.health = Health()
+        self.backoff = Backoff()
+        self._first_error_ns: int | None = None
+        self.failed_reads = 0
+        self.opens = 0
+        self.on_delivered = on_delivered  # simulation: truth of each read's samples
+
+    def open(self) -> None:
+        now = self._clock()
+        try:
+            drv = self._make()
+            self.info = drv.probe()
+            drv.configure(self.range_g, self.odr_hz, self.hpf_hz or None)
+        except (DriverError, OSError, ValueError) as exc:
+            self.backoff.failed(now)
+            self.health.set(FAILED, f"cannot open: {exc}", now)
+            return
+        self.driver = drv
+        self.opens += 1
+        self.backoff.reset()
+        self._first_error_ns = None
+        self.health.set(OK, "", now)
+
+    def poll(self) -> list:
+        now = self._clock()
+        if self.driver is None:
+            if self.backoff.due(now):
+                self.open()
+            return []
+        if self._first_error_ns is not None and not self.backoff.due(now):
+            return []  # failing for a while: retry on the back-off schedule only
+        t0 = self._clock()
+        try:
+            batch = self.driver.read_fifo()
+        except DriverError as exc:
+            t1 = self._clock()
+            self.failed_reads += 1
+            if self._first_error_ns is None:
+                self._first_error_ns = t1
+            failing_ns = t1 - self._first_error_ns
+            self.health.set(FAILED if failing_ns >= self.fail_after_ns else DEGRADED,
+                            f"read failed: {exc}", t1)
+            if failing_ns >= self.fail_after_ns:
+                self.backoff.failed(t1)
+            return [FailedRead(t0, t1, str(exc))]
+        self._first_error_ns = None
+        self.backoff.reset()
+        if self.on_delivered is not None:
+            self.on_delivered(batch)
+        if self.driver.stuck:
+            self.health.set(DEGRADED, "sensor stuck: no new sample", batch.t_mono_ns)
+        elif batch.overrun:
+            self.health.set(DEGRADED, "FIFO overrun: samples lost", batch.t_mono_ns)
+        else:
+            self.health.set(OK, "", batch.t_mono_ns)
+        return [batch]
+
+    def counters(self) -> dict:
+        c = dataclasses.asdict(self.driver.counters) if self.driver is not None else {}
+        return {**c, "failed_reads": self.failed_reads, "opens": self.opens}
+
+    def close(self) -> None:
+        if self.driver is not None:
+            try:
+                self.driver.close()
+            except (DriverError, OSError):
+                pass
+            self.driver = None
+
+
+class GnssDevice:
+    """The receiver's serial port (the reader reconnects by itself)."""
+
+    name = "gnss"
+
+    def __init__(self, reader, clock_ns: Callable[[], int] = time.monotonic_ns):
+        self.reader = reader
+        self._clock = clock_ns
+        self.health = Health(DEGRADED, "waiting for the port")
+
+    def poll(self) -> list:
+        out = []
+        for v in self.reader.poll():
+            if isinstance(v, RawBytes):
+                out.append(v)
+            else:  # a PortEvent
+                if v.kind in ("disconnected", "open_failed"):
+                    self.health.set(FAILED, f"{v.kind}: {v.detail}".strip(": "), v.t_mono_ns)
+                elif v.kind == "silent":
+                    self.health.set(FAILED, f"receiver silent ({v.detail})", v.t_mono_ns)
+                elif v.kind in ("connected", "resumed"):
+                    self.health.set(OK, "", v.t_mono_ns)
+        if out and self.health.state != OK and self.reader.connected and not self.reader.silent:
+            self.health.set(OK, "", out[-1].t_mono_ns)
+        return out
+
+    def counters(self) -> dict:
+        c = self.reader.counters
+        return {"bytes_in": c.bytes_in, "connects": c.connects, "disconnects": c.disconnects,
+                "open_failures": c.open_failures, "silences": c.silences}
+
+    def close(self) -> None:
+        self.reader.close()
+
+
+class EdgeDevice:
+    """A GPIO edge line (PPS, or the accelerometer's DRDY); reopened with back-off."""
+
+    def __init__(self, name: str, make: Callable[[], object],
+                 clock_ns: Callable[[], int] = time.monotonic_ns, silence_s: float = 2.5):
+        self.name = name
+        self._make = make
+        self._clock = clock_ns
+        self.source = None
+        self.health = Health()
+        self.backoff = Backoff()
+        self.silence_ns = int(silence_s * 1e9)
+        self._last_edge_ns: int | None = None
+        self._opened_ns = 0
+
+    def poll(self) -> list:
+        now = self._clock()
+        if self.source is None:
+            if not self.backoff.due(now):
+                return []
+            try:
+                self.source = self._make()
+            except (DriverError, OSError, ValueError) as exc:
+                self.backoff.failed(now)
+                self.health.set(FAILED, str(exc), now)
+                return []
+            self.backoff.reset()
+            self._opened_ns = now
+            self.health.set(DEGRADED, "no edge yet", now)
+        try:
+            edges = self.source.read_edges(timeout_s=0.0)
+        except (DriverError, OSError, ValueError) as exc:
+            self.health.set(FAILED, f"read failed: {exc}", now)
+            self.close()
+            self.backoff.failed(now)
+            return []
+        if edges:
+            self._last_edge_ns = edges[-1].t_mono_ns
+            self.health.set(OK, "", now)
+        elif now - (self._last_edge_ns or self._opened_ns) > self.silence_ns:
+            self.health.set(DEGRADED, f"no edge for {(now - (self._last_edge_ns or self._opened_ns)) / 1e9:.0f} s", now)
+        return edges
+
+    def counters(self) -> dict:
+        c = getattr(self.source, "counters", None)
+        if c is None:
+            return {}
+        d = dataclasses.asdict(c) if dataclasses.is_dataclass(c) else vars(c)
+        return {k: v for k, v in d.items() if isinstance(v, int)}
+
+    def close(self) -> None:
+        if self.source is not None:
+            try:
+                self.source.close()
+            except (DriverError, OSError):
+                pass
+            self.source = None

@@ -1,0 +1,507 @@
+"""From the raw device values to everything the appliance publishes.
+
+The processor takes exactly what the recorder keeps losslessly - FIFO
+batches (``AccelBatch``), receiver bytes (``RawBytes``), PPS and DRDY edges
+(``Edge``) - so the live appliance and ``midspan replay`` run the same code:
+
+    RawBytes --decoder--> fixes, TIM-TP, leap s --> PpsClock labels, merger
+    Edge (PPS) ---------> PpsClock
+    AccelBatch ---------> SampleClock (GPS time per sample, gaps) --> merger
+    merger (GPS-time order, bounded delay) --> OnlineFuser --> live stream
+    live stream --> multipath split, window statistics, modes, alarms
+                --> /fusion/state, /fusion/modes, /health, LiveState (Modbus)
+
+Every input is recorded before it is used. Time: each call passes the host
+monotonic instant the value was read (``t_mono_ns``); the processor turns it
+into GPS time with the PPS clock. Fusion runs on float seconds since
+``t_ref_gps_ns`` (a whole GPS second before the first sample).
+Not thread-safe: one loop owns it.
+"""
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from drivers.gnss.decode import StreamDecoder
+from drivers.types import AccelBatch, Edge, FixType, GnssFix, LeapSeconds, RawBytes, TimePulse
+from fusion.config import FusionConfig
+from fusion.errors import FusionError
+from fusion.model import SENSOR_MODELS
+from fusion.multipath import CausalSplitter
+from fusion.online import OnlineFuser
+from fusion.series import FusedSeries
+from fusion.spectrum import find_modes, resample_uniform
+from timesync.clock import PpsClock
+from timesync.errors import TimeSyncError
+from timesync.merge import StreamMerger
+from timesync.sample_times import SampleClock
+from timesync.types import AccelRun, ClockState, FixItem
+
+from . import schemas
+from .alarms import AlarmEvaluator
+from .live_state import MAX_MODES, LiveSnapshot, LiveState, PpsState, WindowStats
+
+NS = 1_000_000_000
+
+
+@dataclass
+class ProcessorSettings:
+    odr_hz: float
+    part: str = "adxl355"
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+    merge_delay_s: float = 0.5
+    leap_s: int = 18
+    stats_window_s: float = 60.0
+    modes_window_s: float = 120.0
+    modes_every_s: float = 10.0
+    timesync_every_s: float = 1.0
+    health_every_s: float = 1.0
+    snapshot_every_s: float = 0.1
+
+    @classmethod
+    def from_config(cls, cfg) -> "ProcessorSettings":
+        """From a validated ``firmware_host.config.Config``."""
+        f = FusionConfig(sensor=SENSOR_MODELS[cfg["fusion.sensor_profile"]],
+                         lag_s=float(cfg["fusion.lag_s"]),
+                         multipath_cutoff_hz=float(cfg["fusion.multipath_cutoff_hz"]),
+                         gate_chi2=float(cfg["fusion.gate_chi2"]))
+        return cls(odr_hz=float(cfg["accel.odr_hz"]), part=cfg["accel.part"], fusion=f,
+                   merge_delay_s=float(cfg["timesync.merge_delay_s"]), leap_s=int(cfg["timesync.leap_s"]))
+
+
+@dataclass
+class DeviceHealth:
+    state: str = "ok"  # ok / degraded / failed
+    reason: str = ""
+    extra: dict = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        return {"state": self.state, "reason": self.reason, **self.extra}
+
+
+class Processor:
+    def __init__(self, settings: ProcessorSettings, recorder=None, live: LiveState | None = None,
+                 alarms: AlarmEvaluator | None = None, truth=None, start_mono_ns: int | None = None):
+        self.s = settings
+        self.rec = recorder
+        self.live = live
+        self.alarms = alarms or AlarmEvaluator()
+        self.truth = truth  # callable t_gps_ns (int64 array) -> true antenna height (simulation)
+        self.clock = PpsClock()
+        self.sample_clock = SampleClock(settings.odr_hz, self.clock)
+        self.decoder = StreamDecoder(leap_s=settings.leap_s)
+        self.merger = StreamMerger(int(settings.merge_delay_s * NS))
+        self.fuser = OnlineFuser(settings.fusion)
+        self.splitter: CausalSplitter | None = None
+        self.window: WindowStats | None = None
+        self.t_ref_gps_ns: int | None = None
+        self.up: np.ndarray | None = None  # unit vector of "up" in the sensor frame
+        self._up_sum = np.zeros(3)
+        self._up_n = 0
+        self.leap_s = settings.leap_s
+        self.start_mono_ns = start_mono_ns
+        self.now_mono_ns = 0
+        self.now_gps_ns: int | None = None
+        # modes: a bounded window of the live stream
+        self._mode_t: deque[np.ndarray] = deque()
+        self._mode_h: deque[np.ndarray] = deque()
+        self._mode_n = 0
+        self.modes: list = []
+        self._next_modes_ns: int | None = None
+        self._next_ts_ns: int | None = None
+        self._next_health_ns: int | None = None
+        self._next_snap_ns: int | None = None
+        self.last_fix: GnssFix | None = None
+        self.last_fix_mono_ns: int | None = None
+        self.last_row: dict | None = None
+        self.devices: dict[str, DeviceHealth] = {}
+        self.heartbeat = 0
+        # counters
+        self.samples_in = 0
+        self.samples_unsynced = 0  # read before GPS time was known: kept raw, not fused
+        self.samples_fused = 0
+        self.gap_samples = 0
+        self.gap_events = 0
+        self.fixes = 0
+        self.fusion_errors = 0
+        self._nis = deque(maxlen=600)
+        # truth scoring (simulation)
+        self.err_sum2 = 0.0
+        self.err_n = 0
+        self.dyn_err_sum2 = 0.0
+        self.dyn_n = 0
+        self._truth_split: CausalSplitter | None = None
+        self._pending_accel: deque[tuple] = deque()  # batches the sample clock holds back
+        self.time_err_sum2 = 0.0  # sample-time error against the simulated truth, us^2
+        self.time_err_n = 0
+        self.time_err_max = 0.0
+        self.cpu_s = 0.0
+
+    # ------------------------------------------------------------------ inputs
+    def on_accel(self, batch: AccelBatch, true_t_gps_ns: np.ndarray | None = None) -> None:
+        """One FIFO read; ``true_t_gps_ns`` (simulation) scores the sample times."""
+        t0 = time.process_time()
+        self._tick(batch.t_mono_ns)
+        if self.rec is not None:
+            self.rec.write("/imu/raw", self._gps_or_none(batch.t_mono_ns), schemas.imu_raw(batch))
+        self.samples_in += len(batch)
+        self._pending_accel.append((np.asarray(batch.accel_mps2), true_t_gps_ns))
+        try:
+            released = self.sample_clock.add_batch(len(batch), batch.t_mono_start_ns, batch.t_mono_ns,
+                                                   overrun=batch.overrun, dropped_sets=batch.dropped_sets)
+        except TimeSyncError as exc:
+            self._pending_accel.pop()
+            self._device("timesync", "degraded", f"sample clock refused a FIFO read: {exc}")
+            released = []
+        now = self._gps_or_none(batch.t_mono_ns)
+        for bt in released:
+            accel3, truth = self._pending_accel.popleft()
+            self._on_batch_times(bt, accel3, now)
+            if truth is not None and bt.t_gps_ns is not None and len(truth) == len(bt):
+                e_us = (bt.t_gps_ns - truth) * 1e-3
+                if self.samples_fused > 0 or self.t_ref_gps_ns is not None:  # once locked and running
+                    self.time_err_sum2 += float(np.sum(e_us * e_us))
+                    self.time_err_n += len(e_us)
+                    self.time_err_max = max(self.time_err_max, float(np.max(np.abs(e_us))))
+        self.cpu_s += time.process_time() - t0
+
+    def on_failed_read(self, t_mono_start_ns: int, t_mono_ns: int) -> None:
+        """A FIFO read that failed: the samples it would have carried become a counted gap."""
+        self.sample_clock.add_failed_read(int(t_mono_start_ns), int(t_mono_ns))
+
+    def _on_batch_times(self, bt, accel3: np.ndarray, now_gps_ns: int | None) -> None:
+        if len(accel3) != len(bt):
+            raise RuntimeError(f"sample clock released {len(bt)} times for a batch of {len(accel3)}")
+        for g in bt.gaps:
+            self.gap_events += 1
+            self.gap_samples += int(g.n_samples)
+        if bt.t_gps_ns is None or now_gps_ns is None or len(bt) == 0:
+            self.samples_unsynced += len(bt)  # kept in /imu/raw; fused once time is known
+            return
+        if self.rec is not None:
+            self.rec.write("/imu/accel", int(bt.t_gps_ns[0]), schemas.imu_accel(bt.t_gps_ns, accel3))
+        v = self._vertical(accel3)
+        if v is None:
+            self.samples_unsynced += len(bt)
+            return
+        try:
+            self.merger.push_accel(bt.t_gps_ns, v, now_gps_ns, first_index=bt.first_index,
+                                   gap_before=sum(int(g.n_samples) for g in bt.gaps))
+        except TimeSyncError as exc:
+            self._device("timesync", "degraded", f"merge refused samples: {exc}")
+
+    def on_gnss_bytes(self, raw: RawBytes) -> None:
+        t0 = time.process_time()
+        self._tick(raw.t_mono_ns)
+        for v in self.decoder.feed(raw.data, raw.t_mono_ns):
+            if isinstance(v, RawBytes):
+                if self.rec is not None:
+                    self.rec.write_raw_bytes("/gnss/raw", self._gps_or_none(v.t_mono_ns), v.data,
+                                             t_mono_ns=v.t_mono_ns, source=v.source)
+            elif isinstance(v, GnssFix):
+                self._on_fix(v)
+            elif isinstance(v, TimePulse):
+                try:
+                    self.clock.add_time_pulse(v.t_mono_ns, v.t_gps_pulse_ns)
+                except TimeSyncError:
+                    pass
+            elif isinstance(v, LeapSeconds):
+                if v.valid and v.leap_s != self.leap_s:
+                    self.leap_s = v.leap_s
+                    if self.rec is not None:
+                        self.rec.set_leap_s(v.leap_s)
+        self.cpu_s += time.process_time() - t0
+
+    def on_pps(self, edge: Edge) -> None:
+        t0 = time.process_time()
+        self._tick(edge.t_mono_ns)
+        accepted = self.clock.add_edge(edge.t_mono_ns)
+        if self.rec is not None:
+            payload = schemas.pps(edge, self._gps_or_none(edge.t_mono_ns))
+            payload["accepted"] = bool(accepted)
+            self.rec.write("/pps", payload["t_gps_ns"], payload)
+        self.cpu_s += time.process_time() - t0
+
+    def on_drdy_mono(self, t_mono_ns) -> None:
+        """DRDY edges of one poll (host monotonic ns), recorded and given to the sample clock."""
+        t = np.asarray(t_mono_ns, dtype=np.int64)
+        if len(t) == 0:
+            return
+        if self.rec is not None:
+            self.rec.write("/imu/drdy", self._gps_or_none(int(t[-1])), {"t_mono_ns": t.tolist()})
+        self.sample_clock.add_drdy(t)
+
+    def set_device_health(self, name: str, state: str, reason: str = "", **extra) -> None:
+        self._device(name, state, reason, **extra)
+
+    # --------------------------------------------------------------- internals
+    def _device(self, name: str, state: str, reason: str = "", **extra) -> None:
+        self.devices[name] = DeviceHealth(state, reason, extra)
+
+    def _gps_or_none(self, t_mono_ns: int) -> int | None:
+        try:
+            return self.clock.to_gps_ns(int(t_mono_ns)).t_gps_ns
+        except TimeSyncError:
+            return None
+
+    def _tick(self, t_mono_ns: int) -> None:
+        if t_mono_ns > self.now_mono_ns:
+            self.now_mono_ns = int(t_mono_ns)
+        if self.start_mono_ns is None:
+            self.start_mono_ns = int(t_mono_ns)
+
+    def _on_fix(self, fix: GnssFix) -> None:
+        self.fixes += 1
+        self.last_fix = fix
+        self.last_fix_mono_ns = fix.t_mono_ns
+        try:
+            self.clock.add_epoch(fix.t_mono_ns, fix.t_gps_ns)
+        except TimeSyncError:
+            pass
+        if self.rec is not None:
+            self.rec.write("/gnss/fix", fix.t_gps_ns, schemas.gnss_fix(fix))
+        now = self._gps_or_none(fix.t_mono_ns)
+        if now is not None and fix.fix_type is not FixType.NONE and math.isfinite(fix.height_m):
+            self.merger.push_fix(int(fix.t_gps_ns), fix, now)
+
+    def _vertical(self, a: np.ndarray) -> np.ndarray:
+        """Specific force along "up", the mean direction of gravity over the first samples."""
+        if self.up is None:
+            self._up_sum += a.sum(axis=0)
+            self._up_n += len(a)
+            if self._up_n < max(10, int(self.s.odr_hz)):
+                return None
+            g = self._up_sum / self._up_n
+            self.up = g / np.linalg.norm(g)
+        return a @ self.up
+
+    def _fuse_items(self, items) -> None:
+        for it in items:
+            if isinstance(it, AccelRun):
+                if self.t_ref_gps_ns is None:
+                    self.t_ref_gps_ns = (int(it.t_gps_ns[0]) // NS - 1) * NS
+                t_s = (it.t_gps_ns - self.t_ref_gps_ns) * 1e-9
+                try:
+                    _, smooth = self.fuser.push_accel(t_s, it.values)
+                except FusionError as exc:
+                    self.fusion_errors += 1
+                    self._device("fusion", "degraded", str(exc))
+                    continue
+                self.samples_fused += len(it)
+                if len(smooth):
+                    self._publish(smooth)
+            elif isinstance(it, FixItem):
+                if self.t_ref_gps_ns is None:
+                    continue
+                f = it.fix
+                try:
+                    self.fuser.push_gnss([(it.t_gps_ns - self.t_ref_gps_ns) * 1e-9], [f.height_m],
+                                         [f.fix_type.gga_quality],
+                                         [np.nan if f.sigma_v_m is None else f.sigma_v_m])
+                except FusionError as exc:
+                    self.fusion_errors += 1
+                    self._device("fusion", "degraded", str(exc))
+
+    def _publish(self, s: FusedSeries) -> None:
+        t_gps = self.t_ref_gps_ns + np.rint(s.time_s * 1e9).astype(np.int64)
+        if self.splitter is None:
+            fs = self.s.odr_hz
+            self.splitter = CausalSplitter(fs, self.s.fusion.multipath_cutoff_hz)
+            self.window = WindowStats(self.s.stats_window_s, fs)
+        long, dyn = self.splitter.push(s.height_m)
+        self.window.push(dyn)
+        truth = None
+        if self.truth is not None:
+            truth = np.asarray(self.truth(t_gps), dtype=float)
+            if self._truth_split is None:
+                self._truth_split = CausalSplitter(self.s.odr_hz, self.s.fusion.multipath_cutoff_hz)
+            _, tdyn = self._truth_split.push(truth)
+            e = s.height_m - truth
+            self.err_sum2 += float(np.sum(e * e))
+            self.err_n += len(e)
+            de = dyn - tdyn
+            self.dyn_err_sum2 += float(np.sum(de * de))
+            self.dyn_n += len(de)
+        if self.rec is not None:
+            for i in range(len(s)):
+                tg = int(t_gps[i])
+                self.rec.write("/fusion/state", tg, schemas.fusion_state(
+                    tg, float(s.height_m[i]), float(s.sigma_m[i]), float(dyn[i]), float(s.vel_mps[i]),
+                    float(s.bias_mps2[i]), 1.0 + float(s.scale[i]), long_period_m=float(long[i])))
+                if truth is not None:
+                    self.rec.write("/sim/truth", tg, schemas.sim_truth(tg, float(truth[i])))
+        self.last_row = {"t_gps_ns": int(t_gps[-1]), "height_m": float(s.height_m[-1]),
+                         "dynamic_m": float(dyn[-1]), "long_period_m": float(long[-1]),
+                         "vel_mps": float(s.vel_mps[-1]), "bias_mps2": float(s.bias_mps2[-1]),
+                         "scale": 1.0 + float(s.scale[-1]), "sigma_m": float(s.sigma_m[-1])}
+        self._mode_t.append(t_gps)
+        self._mode_h.append(s.height_m.copy())
+        self._mode_n += len(s)
+        keep = int(self.s.modes_window_s * self.s.odr_hz)
+        while self._mode_n - len(self._mode_t[0]) >= keep:
+            self._mode_n -= len(self._mode_t.popleft())
+            self._mode_h.popleft()
+
+    # ------------------------------------------------------------------ stepping
+    def step(self, t_mono_ns: int | None = None) -> None:
+        """Deliver what the merge releases by now, and the periodic outputs."""
+        t0 = time.process_time()
+        if t_mono_ns is not None:
+            self._tick(t_mono_ns)
+        now = self._gps_or_none(self.now_mono_ns)
+        if now is None:
+            self.cpu_s += time.process_time() - t0
+            return
+        self.now_gps_ns = now
+        self._fuse_items(self.merger.pop(now))
+        self._periodic(now)
+        self.cpu_s += time.process_time() - t0
+
+    def _periodic(self, now: int) -> None:
+        if self._next_ts_ns is None:
+            self._next_ts_ns = self._next_health_ns = self._next_snap_ns = now
+            self._next_modes_ns = now + int(self.s.modes_every_s * NS)
+        if now >= self._next_snap_ns:
+            self._next_snap_ns = now + int(self.s.snapshot_every_s * NS)
+            self._snapshot(now)
+        if now >= self._next_ts_ns:
+            self._next_ts_ns = now + int(self.s.timesync_every_s * NS)
+            self._timesync_state(now)
+        if now >= self._next_modes_ns:
+            self._next_modes_ns = now + int(self.s.modes_every_s * NS)
+            self._update_modes(now)
+        if now >= self._next_health_ns:
+            self._next_health_ns = now + int(self.s.health_every_s * NS)
+            self._health(now)
+
+    def _update_modes(self, now: int) -> None:
+        if self._mode_n < 16 * self.s.odr_hz:
+            return
+        t = np.concatenate(self._mode_t)
+        h = np.concatenate(self._mode_h)
+        try:
+            x, fs = resample_uniform((t - t[0]) * 1e-9, h, self.s.odr_hz)
+            self.modes = find_modes(x, fs, fmin_hz=self.s.fusion.multipath_cutoff_hz)
+        except FusionError:
+            return
+        if self.rec is not None:
+            self.rec.write("/fusion/modes", now, {
+                "t_gps_ns": now, "window_s": len(x) / fs,
+                "freq_hz": [m.freq_hz for m in self.modes],
+                "amplitude_m": [m.amplitude for m in self.modes],
+                "snr_db": [m.snr_db for m in self.modes],
+                "mode1_hz": self.modes[0].freq_hz if self.modes else None})
+
+    def pps_state(self) -> PpsState:
+        return PpsState(self.clock.status(self.now_mono_ns).state.value)
+
+    def _timesync_state(self, now: int) -> None:
+        st = self.clock.status(self.now_mono_ns)
+        sc = self.sample_clock.status()
+        self._device("pps", "ok" if st.state is ClockState.LOCKED else
+                     "degraded" if st.state in (ClockState.HOLDOVER, ClockState.LOCKING) else "failed",
+                     "" if st.state is ClockState.LOCKED else f"PPS {st.state.value}")
+        if self.rec is not None:
+            try:
+                g = self.clock.to_gps_ns(self.now_mono_ns)
+                sigma, offset = g.sigma_ns, g.t_gps_ns - self.now_mono_ns
+            except TimeSyncError:
+                sigma = offset = None
+            self.rec.write("/timesync/state", now, {
+                "t_gps_ns": now, "locked": st.state is ClockState.LOCKED, "state": st.state.value,
+                "offset_ns": offset, "drift_ppm": self.clock.freq_ppm, "sigma_ns": sigma,
+                "odr_measured_hz": sc.rate_mono_hz, "leap_s": self.leap_s,
+                "sample_sigma_ns": sc.sigma_ns, "gap_samples": sc.gap_samples,
+                "phase_source": sc.phase_source.value})
+
+    def consistency(self) -> float | None:
+        """Mean normalised innovation squared of the recent GNSS updates (1 when consistent)."""
+        inn = self.fuser.innovations()
+        used = inn.code == 1
+        if not used.any():
+            return None
+        nu = inn.normalised[used][-600:]
+        return float(np.mean(nu * nu))
+
+    def _health(self, now: int) -> None:
+        nis = self.consistency()
+        if nis is not None:
+            self._device("fusion", "ok" if 0.2 < nis < 5.0 else "degraded",
+                         "" if 0.2 < nis < 5.0 else f"filter inconsistent: mean NIS {nis:.2f}",
+                         nis=nis, **self.fuser.counters)
+        fix = self.last_fix
+        if fix is not None:
+            age = (self.now_mono_ns - self.last_fix_mono_ns) * 1e-9
+            ft = fix.fix_type.value
+            ok = fix.fix_type is FixType.RTK_FIXED and age < 2.0
+            self.devices.setdefault("gnss", DeviceHealth())
+            g = self.devices["gnss"]
+            if g.state != "failed":
+                g.state = "ok" if ok else "degraded"
+                g.reason = "" if ok else (f"no fix for {age:.1f} s" if age >= 2.0 else f"fix {ft}")
+            g.extra.update(fix_type=ft, num_sats=fix.num_sats, age_s=round(age, 3))
+        worst = "ok"
+        for d in self.devices.values():
+            if d.state == "failed":
+                worst = "failed"
+            elif d.state == "degraded" and worst == "ok":
+                worst = "degraded"
+        alarms = self.alarms.state
+        if self.rec is not None:
+            h = self.rec.health() if hasattr(self.rec, "health") else None
+            self.rec.write("/health", now, {
+                "t_gps_ns": now, "state": worst,
+                "devices": {k: v.as_dict() for k, v in self.devices.items()},
+                "dropped_samples": int(self.dropped_samples),
+                "recorder_dropped": None if h is None else int(self.rec.stats.dropped_total),
+                "alarms": alarms.to_health(self.alarms.store.current())})
+
+    @property
+    def dropped_samples(self) -> int:
+        return int(self.sample_clock.status().gap_samples)
+
+    def _snapshot(self, now: int) -> None:
+        if self.live is None and self.alarms is None:
+            return
+        r = self.last_row or {}
+        rms, p2p, peak = self.window.stats() if self.window is not None else (math.nan,) * 3
+        modes = sorted(self.modes, key=lambda m: -m.amplitude)[:MAX_MODES]
+        fix = self.last_fix
+        try:
+            sigma_ns = int(min(self.clock.to_gps_ns(self.now_mono_ns).sigma_ns, 2**31))
+        except TimeSyncError:
+            sigma_ns = 0
+        self.heartbeat += 1
+        snap = LiveSnapshot(
+            t_gps_ns=int(r.get("t_gps_ns", now)), height_m=r.get("height_m", math.nan),
+            dynamic_m=r.get("dynamic_m", math.nan), long_period_m=r.get("long_period_m", math.nan),
+            vel_mps=r.get("vel_mps", math.nan), rms_m=rms, p2p_m=p2p, peak_m=peak,
+            window_s=self.s.stats_window_s,
+            mode_freqs_hz=tuple(m.freq_hz for m in modes), mode_amps_m=tuple(m.amplitude for m in modes),
+            bias_mps2=r.get("bias_mps2", math.nan), scale=r.get("scale", math.nan),
+            sigma_m=r.get("sigma_m", math.nan),
+            fix_type=fix.fix_type if fix else FixType.NONE, num_sats=int(fix.num_sats or 0) if fix else 0,
+            pps_state=self.pps_state(), timesync_uncertainty_ns=max(0, sigma_ns),
+            sample_count=int(self.samples_in), gap_count=int(self.dropped_samples),
+            gnss_age_ms=int(max(0, (self.now_mono_ns - self.last_fix_mono_ns) / 1e6)) if fix else 0,
+            uptime_s=int(max(0, (self.now_mono_ns - (self.start_mono_ns or self.now_mono_ns)) // NS)),
+            heartbeat=self.heartbeat % 2**32)
+        snap = self.alarms.apply(snap)
+        if self.live is not None:
+            self.live.publish(snap)
+
+    # ------------------------------------------------------------------ the end
+    def finish(self) -> None:
+        """End of data: release everything held and smooth the tail."""
+        self._fuse_items(self.merger.flush())
+        if self.fuser.ff is not None:
+            tail = self.fuser.flush()
+            if len(tail):
+                self._publish(tail)
+        if self.now_gps_ns is not None:
+            self._update_modes(self.now_gps_ns)
+            self._health(self.now_gps_ns)

@@ -1,0 +1,226 @@
+"""The simulated rig of ``midspan simulate``: one seeded world, the twins of
+every device, and the real drivers on top of them.
+
+The appliance gets the same driver objects it would get on a box (an
+``ADXL355`` on an smbus2-like bus, a ``SerialReader`` on a pseudo-terminal,
+edge sources with ``read_edges``); only the backends differ. The rig also
+knows the truth, for the run's summary.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from drivers.accel.adxl345 import ADXL345
+from drivers.accel.adxl355 import ADXL355
+from drivers.gnss.decode import StreamDecoder, strip_gpsd_header
+from drivers.gnss.serial_port import SerialReader
+from drivers.sim.adxl import SimADXL345, SimADXL355
+from drivers.sim.drdy_source import SimDrdySource
+from drivers.sim.i2c_bus import SimI2CBus
+from drivers.sim.motion import Motion, Sine, SineSum, TabulatedMotion
+from drivers.sim.pps_source import SimPpsSource
+from drivers.sim.profiles import ADXL355 as ADXL355_PROFILE
+from drivers.sim.profiles import CROSSBOW_IMU400CC, AccelProfile
+from drivers.sim.receiver import SimReadClock, SimReceiver
+from drivers.sim.scenarios import wilford_motion
+from drivers.sim.world import Fault, World
+from drivers.types import GnssFix
+
+from .errors import ConfigError
+
+NS = 1_000_000_000
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str
+    duration_s: float
+    motion: Motion
+    part: str = "adxl355"
+    odr_hz: float = 125.0
+    range_g: int = 2
+    accel_profile: AccelProfile = ADXL355_PROFILE
+    fusion_profile: str = "adxl355"  # the filter's sensor model
+    bias_mps2: tuple[float, float, float] | None = None
+    scale: tuple[float, float, float] | None = None
+    gnss_rate_hz: float = 10.0
+    base_height_m: float = 100.0
+    multipath_amp_m: float = 0.004
+    multipath_period_s: float = 420.0
+    host_ppm: float = 50.0
+    odr_error: float = 0.02
+    tilt_rad: tuple[float, float] = (0.0, 0.0)
+    faults: tuple[Fault, ...] = ()
+    truth_modes_hz: tuple[float, ...] = ()
+    drdy: bool = True
+
+
+def _paper() -> Scenario:
+    motion = SineSum((Sine(2.0, 0.010), Sine(5.0, 0.008, math.pi / 4), Sine(0.8, 0.005, math.pi / 3)))
+    # Section 5 / Table 1: 100 Hz accelerometer (the ADXL345 has that rate) with
+    # the Crossbow IMU400CC errors, GNSS at 5 Hz with 10 mm noise, blocked 30-33 s.
+    return Scenario(
+        "paper", "Meng, Wang & Han (2014) section 5 with Table 1: 0.8/2/5 Hz, 60 s, GNSS blocked 30-33 s",
+        60.0, motion, part="adxl345", odr_hz=100.0, range_g=16, accel_profile=CROSSBOW_IMU400CC,
+        fusion_profile="crossbow-imu400cc", bias_mps2=(0.0, 0.0, CROSSBOW_IMU400CC.bias0_mps2),
+        scale=(0.0, 0.0, CROSSBOW_IMU400CC.scale0), gnss_rate_hz=5.0, multipath_amp_m=0.0,
+        faults=(Fault("gnss_outage", 30.0 + 1e-6, 33.0 - 1e-6),), truth_modes_hz=(0.8, 2.0, 5.0))
+
+
+def _wilford(duration_s: float = 180.0) -> Scenario:
+    motion = wilford_motion(duration_s)
+    return Scenario(
+        "wilford", "a Wilford-like suspension deck (section 6, Table 2): five modes, 15 people jumping, "
+        "multipath, a 10 s outage, 20 s of float fixes, gravity and a 0.37 m/s^2 bias",
+        duration_s, motion, part="adxl355", odr_hz=125.0, range_g=2,
+        bias_mps2=(0.02, -0.015, 0.37), scale=(0.0, 0.0, 1100e-6), gnss_rate_hz=10.0,
+        base_height_m=45.0, multipath_amp_m=0.008, multipath_period_s=60.0, tilt_rad=(0.01, -0.02),
+        faults=(Fault("gnss_outage", 0.30 * duration_s, 0.30 * duration_s + 10.0),
+                Fault("gnss_float", 0.55 * duration_s, 0.55 * duration_s + 20.0)),
+        truth_modes_hz=tuple(motion.modes_hz))
+
+
+def scenario(name: str, duration_s: float | None = None) -> Scenario:
+    if name == "paper":
+        sc = _paper()
+        return sc if duration_s is None else replace(sc, duration_s=duration_s)
+    if name == "wilford":
+        return _wilford(duration_s or 180.0)
+    raise ConfigError(f"unknown scenario {name!r}; choose one of: {', '.join(SCENARIO_NAMES)}")
+
+
+SCENARIO_NAMES = ("wilford", "paper")
+
+
+def load_motion(path: str) -> TabulatedMotion:
+    """``--motion MOTION.csv`` (time_s,height_m at >= 50 Hz), via the fuse CSV reader."""
+    from fusion.errors import InputError
+
+    from .fuse_io import check_increasing, median_rate_hz, read_table
+
+    t = read_table(path, ["time_s", "height_m"])
+    check_increasing(t)
+    rate = median_rate_hz(t)
+    if rate < 50.0:
+        raise InputError(path, None, f"motion rate {rate:.3g} Hz is too low (at least 50 Hz)")
+    time_s = t.columns["time_s"] - t.columns["time_s"][0]
+    return TabulatedMotion(time_s, t.columns["height_m"])
+
+
+class CaptureFeeder:
+    """A recorded receiver capture written into the pty at the world's pace.
+
+    Each epoch's bytes go out when the world reaches the epoch's GPS time (the
+    capture is decoded once to find where each epoch ends).
+    """
+
+    def __init__(self, path: str):
+        data = Path(path).read_bytes()
+        self.data = strip_gpsd_header(data)
+        dec = StreamDecoder(emit_raw=False)
+        self.marks: list[tuple[int, int]] = []  # (t_gps_ns, end offset)
+        step = 64
+        for off in range(0, len(self.data), step):
+            for v in dec.feed(self.data[off:off + step], off + step):
+                if isinstance(v, GnssFix):
+                    self.marks.append((v.t_gps_ns, min(len(self.data), v.t_mono_ns)))
+        if not self.marks:
+            raise ConfigError(f"--gnss-replay {path}: no navigation epoch found in the capture")
+        self.sent = 0
+
+    @property
+    def t0_gps_ns(self) -> int:
+        return self.marks[0][0]
+
+    @property
+    def duration_s(self) -> float:
+        return (self.marks[-1][0] - self.marks[0][0]) / NS + 1.0
+
+    def until(self, t_gps_ns: int) -> bytes:
+        end = self.sent
+        for t, off in self.marks:
+            if t <= t_gps_ns:
+                end = max(end, off)
+        if t_gps_ns >= self.marks[-1][0]:
+            end = len(self.data)
+        out = self.data[self.sent:end]
+        self.sent = end
+        return out
+
+
+class SimRig:
+    def __init__(self, sc: Scenario, seed: int = 0, *, motion: Motion | None = None,
+                 gnss_replay: str | None = None, extra_faults: tuple[Fault, ...] = ()):
+        self.sc = sc
+        self.capture = CaptureFeeder(gnss_replay) if gnss_replay else None
+        kw = {}
+        if self.capture is not None:
+            kw["t0_gps_ns"] = (self.capture.t0_gps_ns // NS) * NS
+        self.world = World(seed, motion or sc.motion, host_ppm=sc.host_ppm, tilt_rad=sc.tilt_rad,
+                           faults=list(sc.faults) + list(extra_faults), **kw)
+        self.bus = SimI2CBus(self.world)
+        sim_cls = SimADXL355 if sc.part == "adxl355" else SimADXL345
+        self.sensor = sim_cls(self.world, profile=sc.accel_profile, odr_error=sc.odr_error,
+                              bias_mps2=sc.bias_mps2, scale=sc.scale)
+        self.bus.attach(self.sensor)
+        self.receiver = SimReceiver(self.world, rate_hz=sc.gnss_rate_hz, base_height_m=sc.base_height_m,
+                                    multipath_amp_m=sc.multipath_amp_m,
+                                    multipath_period_s=sc.multipath_period_s)
+        self.pps = SimPpsSource(self.world)
+        self.read_clock = SimReadClock(self.world)
+        self.true_sample_times: list[np.ndarray] = []
+
+    # -- what the appliance opens --------------------------------------------
+    def make_accel(self):
+        cls = ADXL355 if self.sc.part == "adxl355" else ADXL345
+        return cls(self.bus, self.sensor.address, bus_name=self.bus.name, clock=self.bus.clock)
+
+    def make_serial_reader(self) -> SerialReader:
+        return SerialReader(self.receiver.port_path, 115200, read_timeout_s=0.0,
+                            clock_ns=self.read_clock)
+
+    def make_pps(self):
+        if self.capture is not None:
+            raise ConfigError("no PPS with a replayed capture: its pulses were not recorded")
+        return self.pps
+
+    def make_drdy(self):
+        return SimDrdySource(self.world, self.sensor, pin="DRDY" if self.sc.part == "adxl355" else "INT1")
+
+    def host_now_ns(self) -> int:
+        return int(self.world.host_mono_ns(self.world.t_gps_ns))
+
+    # -- driving the twins -------------------------------------------------------
+    def advance(self, t_gps_ns: int) -> None:
+        self.world.advance_to(t_gps_ns)
+        if self.capture is not None:
+            data = self.capture.until(t_gps_ns)
+            if data:
+                self.receiver.write(data)
+        else:
+            self.receiver.emit_until(t_gps_ns)
+            self.receiver.service_input(t_gps_ns)
+
+    def on_delivered(self, batch) -> None:
+        """After each FIFO read: the true conversion times of the samples it carried."""
+        d = self.sensor.take_delivered()
+        self.true_sample_times.append(np.asarray(d.t_gps_ns, dtype=np.int64))
+
+    # -- truth -----------------------------------------------------------------
+    def truth_height_m(self, t_gps_ns: np.ndarray) -> np.ndarray:
+        t_s = self.world.t_s(np.asarray(t_gps_ns, dtype=np.int64))
+        return self.receiver.base_height_m + self.receiver.lever_m + self.world.motion.height_m(t_s)
+
+    @property
+    def truth_modes_hz(self) -> list[float]:
+        modes = getattr(self.world.motion, "modes_hz", None)
+        return list(modes) if modes is not None else list(self.sc.truth_modes_hz)
+
+    def close(self) -> None:
+        self.receiver.close()
+        self.bus.close()
