@@ -32,11 +32,13 @@ from drivers.accel.regmap import (ADDRESSES, ADXL345_ODR_HZ, ADXL345_RANGE_CODE,
                                   ADXL355_HPF_CORNER_PER_ODR, ADXL355_ODR_HZ,
                                   ADXL355_RANGE_CODE)
 from drivers.sim.profiles import PROFILES
+from fusion.config import FusionConfig
 
 from .alarms import THRESHOLD_SPECS
 from .errors import ConfigError
 
 MIB = 2**20
+_FUSION = FusionConfig()  # the fusion defaults live with the fusion, not here
 
 
 @dataclass(frozen=True)
@@ -150,10 +152,11 @@ KEYS: tuple[Key, ...] = (
     # ---------------------------------------------------------------- fusion
     Key("fusion.sensor_profile", "str", "adxl355", "accelerometer error model used by the filter",
         choices=tuple(sorted(PROFILES))),
-    Key("fusion.lag_s", "float", 1.0, "fixed-lag smoother lag of the live output", "s", 0.0, 60.0),
-    Key("fusion.multipath_cutoff_hz", "float", 0.2,
+    Key("fusion.lag_s", "float", float(_FUSION.lag_s), "fixed-lag smoother lag of the live output",
+        "s", 0.0, 60.0),
+    Key("fusion.multipath_cutoff_hz", "float", float(_FUSION.multipath_cutoff_hz),
         "split of GNSS height: below is long-period (multipath, thermal), above is dynamic", "Hz", 0.001, 10.0),
-    Key("fusion.gate_chi2", "float", 16.0,
+    Key("fusion.gate_chi2", "float", float(_FUSION.gate_chi2),
         "GNSS update gate on the normalised innovation squared (16 = 4 sigma)", "", 1.0, 1000.0),
     # ---------------------------------------------------------------- modbus
     Key("modbus.word_order", "str", "ABCD", "order of the two 16-bit words of a float32",
