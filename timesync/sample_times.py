@@ -292,6 +292,13 @@ class SampleClock:
         return PhaseSource.NOMINAL, self._p_nom
 
     def _refit_fifo(self, s_rel: float) -> None:
+        """Fit the sample-clock line to the read bounds ``T(x_b) > s_b`` of the window.
+
+        Rate: the upper hull's edge over the window's middle (its end edges
+        are short and noisy). Phase: the tightest read of the newer half with
+        that rate, raised by the expected slack of its reads. A drifting
+        oscillator is followed with a lag of half a window.
+        """
         start = bisect.bisect_left(self._ps, s_rel - self.window_ns)
         if start > 256:  # forget reads older than the window
             del self._px[:start], self._ps[:start]
@@ -306,23 +313,20 @@ class SampleClock:
         p0 = self._p
         r = ys - p0 * X
         if span_ns >= 2 * NS_PER_S and n_pts >= 8:
-            # rate: the hull edge over the window's middle (its end edges are short and noisy)
             xq = X[0] + 0.5 * (X[-1] - X[0])
             _, slope = _hull_line(X, r, xq)
             p = p0 + slope
             if abs(p / self._p_nom - 1.0) > self.max_rate_error:
                 p, slope = p0, 0.0  # a line implying an impossible rate: keep the old one
-            # phase: the tightest read of the newer half with that rate, raised by the
-            # expected slack of h reads at spread phases
             h = n_pts // 2
-            A = float((r[h:] - slope * X[h:]).max()) + p / (n_pts - h + 1)
-            # reads of the newest refit interval that started after the sample the line
-            # says they did not hold: the line was late there (diagnostic)
-            new = ys > ys[-1] - self.refit_interval_ns
-            line = A + slope * X
-            self.inconsistent += int(np.count_nonzero(r[new] > line[new] + self._fifo_sigma))
+            rh = r[h:] - slope * X[h:]
+            A = float(rh.max()) + p / (n_pts - h + 1)
             self._fifo_locked = span_ns >= 10 * NS_PER_S and n_pts >= 32
             self._fifo_sigma = math.hypot(self.fifo_sigma_ns, 3.0 * p / (n_pts - h + 1))
+            # reads of the newest interval that started after the sample the line says
+            # they did not hold: the line was late there (diagnostic)
+            new = ys[h:] > ys[-1] - self.refit_interval_ns
+            self.inconsistent += int(np.count_nonzero((rh - A)[new] > self._fifo_sigma))
         else:
             p = p0
             A = float(r.max()) + 0.5 * p

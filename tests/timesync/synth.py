@@ -87,10 +87,11 @@ class AccelRun:
 
 
 def accel_run(world: World, duration_s: float, *, seed: int = 0, odr_hz: float = 100.0,
-              odr_error: float = 0.02, drift_ppm: float = 200.0, poll_s: float = 0.1,
+              odr_error: float = 0.02, drift_ppm_s: float = 0.1, poll_s: float = 0.1,
               fifo_cap: int = 32, drdy_jitter_ns: float = 3000.0, latency: HostLatency | None = None,
               overruns: dict[float, float] | None = None, start_s: float = 0.5) -> AccelRun:
-    """Sensor at odr*(1+odr_error), its rate ramping by ``drift_ppm`` over the run (temperature).
+    """Sensor at odr*(1+odr_error), its rate ramping by ``drift_ppm_s`` ppm per second
+    (temperature: 0.1 ppm/s is 0.5 K per 10 min for an oscillator of 200 ppm/K).
 
     ``overruns``: {t_s: pause_s} - the read loop stalls for pause_s at t_s,
     so the FIFO overflows (oldest samples lost, the next read flags it).
@@ -98,7 +99,7 @@ def accel_run(world: World, duration_s: float, *, seed: int = 0, odr_hz: float =
     rng = np.random.default_rng([seed, 77])
     lat = latency or HostLatency(np.random.default_rng([seed, 78]))
     f0 = odr_hz * (1 + odr_error)
-    a = drift_ppm * 1e-6 / duration_s
+    a = drift_ppm_s * 1e-6
     n_all = int((duration_s + 2) * f0 * 1.01)
     tau = np.arange(n_all) / f0  # sensor-oscillator seconds
     t_s = tau - a * tau * tau / 2  # rate f0 (1 + a t): phase f0 (t + a t^2 / 2)
