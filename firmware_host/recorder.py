@@ -183,8 +183,8 @@ class Recorder:
         if sch is None:
             raise RecorderError(f"recorder: no schema for topic {topic!r} "
                                 f"(known: {', '.join(sorted(self._schemas))})")
-        missing = sch[2].difference(payload)
-        if missing:
+        if not payload.keys() >= sch[2]:
+            missing = sch[2].difference(payload)
             raise RecorderError(f"recorder: {topic} payload lacks required field(s) "
                                 f"{', '.join(sorted(missing))}")
         log_ns = (self._utc_clock() if t_gps_ns is None

@@ -323,12 +323,15 @@ def sim_truth(t_gps_ns: int, height_m: float, **extra: Any) -> dict:
     return out
 
 
+_ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+
+
 def encode(payload: Mapping) -> bytes:
-    """Compact JSON; NaN and infinities (not JSON) become null."""
+    """Compact JSON; NaN and infinities (not JSON) become null, numpy values plain."""
     try:
-        return json.dumps(payload, separators=(",", ":"), allow_nan=False).encode()
+        return _ENCODER.encode(payload).encode()
     except (ValueError, TypeError):
-        return json.dumps(_plain(payload), separators=(",", ":"), allow_nan=False).encode()
+        return _ENCODER.encode(_plain(payload)).encode()
 
 
 def _finite(x: Any) -> Any:
