@@ -146,6 +146,9 @@ fi
 if [ "$SKIP_PY" -eq 1 ]; then
   say "skip: python environment (--skip-python)"
 else
+  if [ "$LIVE" -eq 1 ] && ! python3 -c 'import ensurepip, venv' >/dev/null 2>&1; then
+    run apt-get install -y python3-venv  # Debian splits venv/ensurepip out of python3
+  fi
   if [ -x "$R$PREFIX/bin/python" ]; then say "ok: virtual environment $PREFIX exists"
   else run python3 -m venv "$R$PREFIX"; fi
   run "$R$PREFIX/bin/pip" install -q --upgrade "$SRC"
@@ -165,32 +168,41 @@ else
 fi
 
 # ---- 4. I2C and UART -----------------------------------------------------------
-if [ "$LIVE" -eq 1 ] && [ "$NO_RASPI" -eq 0 ] && command -v raspi-config >/dev/null 2>&1; then
-  # 0 means "enable" for raspi-config nonint; serial: hardware on, console off.
-  if [ "$(raspi-config nonint get_i2c)" = "0" ]; then say "ok: I2C enabled"
-  else run raspi-config nonint do_i2c 0; fi
-  if [ "$(raspi-config nonint get_serial_hw 2>/dev/null || echo 1)" = "0" ]; then say "ok: UART enabled"
-  else run raspi-config nonint do_serial_hw 0; fi
-  if [ "$(raspi-config nonint get_serial_cons 2>/dev/null || echo 0)" = "1" ]; then say "ok: no serial console"
-  else run raspi-config nonint do_serial_cons 1; fi
-else
-  cfg=""
+boot_files() {  # edit config.txt / cmdline.txt directly: $1 = "i2c uart" or "uart"
+  local cfg="" c
   for c in "$R/boot/firmware/config.txt" "$R/boot/config.txt"; do
     [ -f "$c" ] && { cfg=$c; break; }
   done
   if [ -z "$cfg" ]; then
     say "warning: no /boot/firmware/config.txt: not a Raspberry Pi boot partition;" \
         "enable I2C and the UART for the receiver yourself"
-  else
-    ensure_setting "$cfg" dtparam=i2c_arm on
-    ensure_setting "$cfg" enable_uart 1
-    cmdline="$(dirname "$cfg")/cmdline.txt"
-    if [ -f "$cmdline" ] && grep -qE 'console=(serial0|ttyAMA0|ttyS0),[0-9]+' "$cmdline"; then
-      run sed -i -E -e 's/[[:space:]]*console=(serial0|ttyAMA0|ttyS0),[0-9]+//g' -e 's/^[[:space:]]+//' "$cmdline"
-    else
-      say "ok: no serial console on the kernel command line"
-    fi
+    return
   fi
+  case " $1 " in *" i2c "*) ensure_setting "$cfg" dtparam=i2c_arm on ;; esac
+  ensure_setting "$cfg" enable_uart 1
+  local cmdline
+  cmdline="$(dirname "$cfg")/cmdline.txt"
+  if [ -f "$cmdline" ] && grep -qE 'console=(serial0|ttyAMA0|ttyS0),[0-9]+' "$cmdline"; then
+    run sed -i -E -e 's/[[:space:]]*console=(serial0|ttyAMA0|ttyS0),[0-9]+//g' -e 's/^[[:space:]]+//' "$cmdline"
+  else
+    say "ok: no serial console on the kernel command line"
+  fi
+}
+if [ "$LIVE" -eq 1 ] && [ "$NO_RASPI" -eq 0 ] && command -v raspi-config >/dev/null 2>&1; then
+  # raspi-config nonint: 0 means "enabled"/"enable".
+  if [ "$(raspi-config nonint get_i2c)" = "0" ]; then say "ok: I2C enabled"
+  else run raspi-config nonint do_i2c 0; fi
+  if grep -q 'do_serial_hw' "$(command -v raspi-config)"; then
+    # serial hardware on, login console on it off (it would talk over the receiver)
+    if [ "$(raspi-config nonint get_serial_hw)" = "0" ]; then say "ok: UART enabled"
+    else run raspi-config nonint do_serial_hw 0; fi
+    if [ "$(raspi-config nonint get_serial_cons)" = "1" ]; then say "ok: no serial console"
+    else run raspi-config nonint do_serial_cons 1; fi
+  else
+    boot_files uart  # an older raspi-config: do_serial cannot split console and hardware
+  fi
+else
+  boot_files "i2c uart"
 fi
 
 # ---- 5. systemd ----------------------------------------------------------------

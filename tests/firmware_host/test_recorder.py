@@ -535,3 +535,16 @@ def test_foxglove_stream_reader_reads_a_cut_file_up_to_the_cut(tmp_path, node_mc
     ours = mcap_read.summarize(cut).topics["/fusion/state"]
     assert res["topics"]["/fusion/state"]["count"] == ours.count > 0
     assert int(res["topics"]["/fusion/state"]["last_log_ns"]) == ours.last_log_ns
+
+
+def test_unusable_folder_is_reported_not_raised(tmp_path):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    errors = []
+    rec = Recorder(blocker / "rec", clock=FakeClock(), on_error=errors.append)
+    h = rec.health()
+    assert h.state == "failed" and h.reason.startswith(f"cannot create recording folder {blocker / 'rec'}")
+    assert "Not a directory" in h.reason and errors
+    assert rec.write("/pps", T0_GPS, schemas.pps(Edge(1, 18, 1, 1))) is False
+    assert rec.stats.dropped == {"/pps": 1}
+    rec.close()
