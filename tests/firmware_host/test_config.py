@@ -243,3 +243,12 @@ def test_config_check_command(tmp_path, capsys):
     assert err.startswith("midspan config: error: ") and "accel.odr_hz = 100 is not allowed" in err
     assert cli.main(["config", "example"]) == 0
     assert capsys.readouterr().out == config.example_toml()
+
+
+def test_recorder_section_is_the_recorders_keyword_arguments(tmp_path):
+    from firmware_host.recorder import Recorder
+    cfg = config.loads(f'[recorder]\nout_dir = "{tmp_path}"\nmax_file_s = 60\nflush_s = 0.5\n')
+    with Recorder(**cfg.section("recorder"), leap_s=cfg["timesync.leap_s"],
+                  metadata={"config": cfg.to_metadata()}) as rec:
+        assert rec.max_file_ns == 60 * 10**9 and rec.flush_ns == 5 * 10**8 and rec.fsync is True
+        assert rec.out_dir == tmp_path
