@@ -334,6 +334,30 @@ def test_disk_full_is_reported_and_nothing_flushed_is_lost(tmpfs, tmp_path):
     del payload
 
 
+def test_retention_on_a_real_small_filesystem_never_fills_it(tmpfs):
+    mnt, _ = tmpfs
+    seen = []
+
+    def usage(path):
+        u = shutil.disk_usage(path)  # the real statvfs of the 256 KiB tmpfs
+        seen.append(u.free)
+        return u
+    clock = FakeClock()
+    rng = np.random.default_rng(2)
+    with Recorder(mnt / "rec", clock=clock, max_file_bytes=20_000, min_free_bytes=100_000,
+                  disk_usage=usage) as rec:
+        for k in range(1200):  # 60 s of 200 incompressible bytes at 20 Hz: more than the disk
+            clock.t = k * NS // 20
+            assert rec.write_raw_bytes("/gnss/raw", T0_GPS + k * NS // 20, rng.bytes(200), t_mono_ns=k)
+        assert rec.health().state == "ok"
+    assert rec.stats.errors == 0 and rec.stats.dropped_total == 0 and rec.stats.files_deleted >= 5
+    # one second of data and a file summary past the floor at most, never near full
+    assert min(seen) >= 100_000 - 16_384
+    kept = mcap_read.summarize(mnt / "rec")
+    assert all(f.complete for f in kept.files)
+    assert kept.topics["/gnss/raw"].last_log_ns == gps_to_unix_ns(T0_GPS + 1199 * NS // 20, 18)
+
+
 def test_read_only_filesystem_then_writable_again(tmpfs):
     mnt, remount = tmpfs
     clock = FakeClock()
