@@ -189,6 +189,9 @@ class Recorder:
                                 f"{', '.join(sorted(missing))}")
         log_ns = (self._utc_clock() if t_gps_ns is None
                   else gps_to_unix_ns(t_gps_ns, self.leap_s))
+        if not 0 < log_ns < 2**63:  # MCAP times are unsigned 64-bit
+            raise RecorderError(f"recorder: {topic} at t_gps_ns={t_gps_ns} is before 1970 or "
+                                f"past 2262 in UTC: not a GPS time in ns")
         return self._add(topic, log_ns, schemas.encode(payload))
 
     def write_raw_bytes(self, topic: str, t_gps_ns: int | None, data: bytes, *,

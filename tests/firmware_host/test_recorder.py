@@ -138,6 +138,8 @@ def test_bad_calls_raise_clear_errors(tmp_path):
     with pytest.raises(RecorderError, match="/fusion/state payload lacks required field.*bias_mps2"):
         rec.write("/fusion/state", T0_GPS, {"t_gps_ns": T0_GPS, "height_m": 1.0, "sigma_m": 1, "dynamic_m": 0,
                                              "vel_mps": 0, "scale": 1})
+    with pytest.raises(RecorderError, match="not a GPS time in ns"):
+        rec.write("/pps", -400_000_000 * NS, {"t_mono_ns": 1, "line_seqno": 1})
     with pytest.raises(ValueError, match="fix_type"):
         schemas.gnss_fix(namedtuple("F", "fix_type")("rtk"))
     with pytest.raises(RecorderError, match="must be > 0"):
