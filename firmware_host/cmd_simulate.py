@@ -59,6 +59,11 @@ def add_parser(sub) -> None:
     p.set_defaults(func=main)
 
 
+def default_tick_s(odr_hz: float, fifo_sets: int = 32) -> float:
+    """Drain the FIFO when it is about half full: 10 samples a read at 100 Hz, 16 at 1 kHz."""
+    return min(0.1, max(0.002, 0.5 * fifo_sets / odr_hz))
+
+
 def parse_faults(specs: list[str]) -> tuple[Fault, ...]:
     out = []
     for spec in specs:
@@ -139,7 +144,7 @@ def main(args) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    tick_s = (args.tick_ms / 1e3) if args.tick_ms else min(0.05, 16.0 / sc.odr_hz)
+    tick_s = (args.tick_ms / 1e3) if args.tick_ms else default_tick_s(sc.odr_hz)
     if not args.quiet:
         print(f"midspan simulate: scenario {sc.name} ({sc.description}), {duration:g} s, seed {args.seed}, "
               f"{sc.part} at {sc.odr_hz:g} Hz, GNSS {sc.gnss_rate_hz:g} Hz"

@@ -140,14 +140,18 @@ class Processor:
         self.time_err_n = 0
         self.time_err_max = 0.0
         self.cpu_s = 0.0
+        # order in which raw inputs were processed, recorded with each so replay repeats it
+        self.in_seq = 0
 
     # ------------------------------------------------------------------ inputs
     def on_accel(self, batch: AccelBatch, true_t_gps_ns: np.ndarray | None = None) -> None:
         """One FIFO read; ``true_t_gps_ns`` (simulation) scores the sample times."""
         t0 = time.process_time()
         self._tick(batch.t_mono_ns)
+        self.in_seq += 1
         if self.rec is not None:
-            self.rec.write("/imu/raw", self._gps_or_none(batch.t_mono_ns), schemas.imu_raw(batch))
+            self.rec.write("/imu/raw", self._gps_or_none(batch.t_mono_ns),
+                           {**schemas.imu_raw(batch), "in_seq": self.in_seq})
         self.samples_in += len(batch)
         self._pending_accel.append((np.asarray(batch.accel_mps2), true_t_gps_ns))
         try:
@@ -161,9 +165,11 @@ class Processor:
         for bt in released:
             accel3, truth = self._pending_accel.popleft()
             self._on_batch_times(bt, accel3, now)
-            if truth is not None and bt.t_gps_ns is not None and len(truth) == len(bt):
+            # scored once the sample clock has locked on a phase source (not the nominal rate)
+            if (truth is not None and bt.t_gps_ns is not None and len(truth) == len(bt)
+                    and bt.phase_source.value != "nominal"):
                 e_us = (bt.t_gps_ns - truth) * 1e-3
-                if self.samples_fused > 0 or self.t_ref_gps_ns is not None:  # once locked and running
+                if True:
                     self.time_err_sum2 += float(np.sum(e_us * e_us))
                     self.time_err_n += len(e_us)
                     self.time_err_max = max(self.time_err_max, float(np.max(np.abs(e_us))))
@@ -199,9 +205,10 @@ class Processor:
         self._tick(raw.t_mono_ns)
         for v in self.decoder.feed(raw.data, raw.t_mono_ns):
             if isinstance(v, RawBytes):
+                self.in_seq += 1
                 if self.rec is not None:
-                    self.rec.write_raw_bytes("/gnss/raw", self._gps_or_none(v.t_mono_ns), v.data,
-                                             t_mono_ns=v.t_mono_ns, source=v.source)
+                    self.rec.write("/gnss/raw", self._gps_or_none(v.t_mono_ns),
+                                   {**schemas.gnss_raw(v.t_mono_ns, v.data, v.source), "in_seq": self.in_seq})
             elif isinstance(v, GnssFix):
                 self._on_fix(v)
             elif isinstance(v, TimePulse):
@@ -220,9 +227,11 @@ class Processor:
         t0 = time.process_time()
         self._tick(edge.t_mono_ns)
         accepted = self.clock.add_edge(edge.t_mono_ns)
+        self.in_seq += 1
         if self.rec is not None:
             payload = schemas.pps(edge, self._gps_or_none(edge.t_mono_ns))
             payload["accepted"] = bool(accepted)
+            payload["in_seq"] = self.in_seq
             self.rec.write("/pps", payload["t_gps_ns"], payload)
         self.cpu_s += time.process_time() - t0
 
@@ -231,8 +240,10 @@ class Processor:
         t = np.asarray(t_mono_ns, dtype=np.int64)
         if len(t) == 0:
             return
+        self.in_seq += 1
         if self.rec is not None:
-            self.rec.write("/imu/drdy", self._gps_or_none(int(t[-1])), {"t_mono_ns": t.tolist()})
+            self.rec.write("/imu/drdy", self._gps_or_none(int(t[-1])),
+                           {"t_mono_ns": t.tolist(), "in_seq": self.in_seq})
         self.sample_clock.add_drdy(t)
 
     def set_device_health(self, name: str, state: str, reason: str = "", **extra) -> None:

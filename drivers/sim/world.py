@@ -59,6 +59,9 @@ class World:
 
     def host_mono_ns(self, t_gps_ns: int | np.ndarray) -> int | np.ndarray:
         """The host CLOCK_MONOTONIC reading at a GPS time (the host oscillator drifts)."""
+        if type(t_gps_ns) is int:  # the common scalar case, without numpy's overhead
+            dt = t_gps_ns - self.t0_gps_ns
+            return self.mono0_ns + dt + round(dt * (self.host_ppm * 1e-6))
         dt = np.asarray(t_gps_ns, dtype=np.int64) - self.t0_gps_ns
         out = self.mono0_ns + dt + np.rint(dt * (self.host_ppm * 1e-6)).astype(np.int64)
         return int(out) if np.ndim(out) == 0 else out

@@ -1,0 +1,164 @@
+"""``midspan replay IN.mcap --out OUT.mcap [--config FILE]``: re-run time sync
+and fusion from the raw channels of a recording.
+
+The raw inputs (``/imu/raw`` register counts, ``/gnss/raw`` receiver bytes,
+``/pps`` and ``/imu/drdy`` edges) are fed to the same processor the live
+appliance runs, in the order they were read (host monotonic time). With the
+recorded configuration the fused state comes out as it was recorded; with
+another ``--config`` (or ``--lag-s``) it is re-processed.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from drivers.types import AccelBatch, Edge, RawBytes
+from fusion.config import FusionConfig
+from fusion.model import SENSOR_MODELS
+
+from . import schemas
+from .errors import ConfigError, MidspanError
+from .mcap_read import FileReport, expand_paths, iter_messages, read_metadata
+from .processor import Processor, ProcessorSettings
+from .recorder import Recorder
+
+RAW_TOPICS = ("/imu/raw", "/gnss/raw", "/pps", "/imu/drdy")
+# accelerometer counts to m/s^2, per part and range (the drivers' register maps)
+G0 = 9.80665
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("replay", help="re-run time sync and fusion from a recording's raw channels",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("input", metavar="IN.mcap", nargs="+", help="recording file(s) or folder")
+    p.add_argument("--out", metavar="OUT.mcap", required=True)
+    p.add_argument("--config", metavar="FILE", help="TOML configuration to re-process with")
+    p.add_argument("--lag-s", type=float, help="override the live smoother's lag")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=main)
+
+
+def settings_from_metadata(meta: dict) -> ProcessorSettings:
+    cfg = meta.get("config") or {}
+    if "accel.odr_hz" in cfg:  # recorded by `midspan run`: the flat configuration, JSON values
+        import json
+
+        from .config import _nest, validate
+
+        flat = {k: json.loads(v) for k, v in cfg.items() if not k.startswith("_")}
+        return ProcessorSettings.from_config(validate(_nest(flat), "recorded configuration"))
+    try:
+        return ProcessorSettings(
+            odr_hz=float(cfg["odr_hz"]), part=cfg.get("part", "adxl355"),
+            fusion=FusionConfig(sensor=SENSOR_MODELS[cfg.get("fusion_profile", "adxl355")]),
+            merge_delay_s=float(cfg.get("merge_delay_s", 0.5)), leap_s=int(cfg.get("leap_s", 18)))
+    except (KeyError, ValueError) as exc:
+        raise ConfigError(f"the recording's configuration metadata is incomplete ({exc}); "
+                          "give --config FILE") from None
+
+
+def scale_mps2_per_lsb(part: str, range_g: float) -> float:
+    """m/s^2 per count, from the drivers' register maps (the FIFO counts are lossless)."""
+    from drivers.accel import regmap
+
+    if part == "adxl355":
+        return regmap.G0_MPS2 / regmap.ADXL355_LSB_PER_G[int(range_g)]
+    return regmap.G0_MPS2 / regmap.ADXL345_FULL_RES_LSB_PER_G
+
+
+def raw_items(paths: list[str], reports: list[FileReport]):
+    """The raw inputs as the processor's values, in read order."""
+    items = []
+    order = {"/imu/raw": 0, "/imu/drdy": 1, "/gnss/raw": 2, "/pps": 3}
+    for m in iter_messages(paths, topics=RAW_TOPICS, reports=reports):
+        d = m.data
+        if m.topic == "/imu/raw":
+            key = int(d["t_mono_ns"])
+        elif m.topic == "/imu/drdy":
+            key = int(d["t_mono_ns"][-1]) if d["t_mono_ns"] else 0
+        else:
+            key = int(d["t_mono_ns"])
+        # the live processing order when recorded (in_seq), else the read order
+        seq = d.get("in_seq")
+        items.append(((seq if seq is not None else key), order[m.topic], len(items), key, m.topic, d))
+    items.sort()
+    return [(key, o, i, topic, d) for (_s, o, i, key, topic, d) in items]
+
+
+def main(args) -> int:
+    paths = expand_paths(args.input)
+    for p in paths:
+        if not os.path.exists(p):
+            raise MidspanError(f"{p}: no such file")
+    meta = read_metadata(paths[0])
+    if args.config:
+        from .config import load
+
+        settings = ProcessorSettings.from_config(load(args.config))
+    else:
+        settings = settings_from_metadata(meta)
+    if args.lag_s is not None:
+        settings.fusion = settings.fusion.with_(lag_s=args.lag_s)
+    reports: list[FileReport] = []
+    items = raw_items(paths, reports)
+    if not items:
+        raise MidspanError(f"{paths[0]}: no raw channels ({', '.join(RAW_TOPICS)}) to replay")
+    range_g = float((meta.get("config") or {}).get("range_g", (meta.get("config") or {}).get("accel.range_g", 2)))
+    scale = scale_mps2_per_lsb(settings.part, range_g)
+    out = Path(args.out)
+    tmp = Path(tempfile.mkdtemp(prefix=".replay-", dir=str(out.parent.resolve())))
+    leap = settings.leap_s
+    last_log = [0]
+    rec = Recorder(tmp, metadata={**meta, "replay": {"source": ",".join(paths)}}, leap_s=leap,
+                   max_file_bytes=2**62, max_file_s=1e12, fsync=False, prefix="replay",
+                   utc_clock=lambda: last_log[0],
+                   extra_topics={"/imu/drdy": {"title": "midspan.imu.Drdy", "type": "object",
+                                               "properties": {"t_mono_ns": {"type": "array"}},
+                                               "required": ["t_mono_ns"]}})
+    proc = Processor(settings, rec)
+    t0 = time.monotonic()
+    n = len(items)
+    try:
+        for k, (t_mono, _o, _i, topic, d) in enumerate(items):
+            if topic == "/imu/raw":
+                counts = schemas.imu_raw_counts(d)
+                batch = AccelBatch(int(d["t_mono_start_ns"]), int(d["t_mono_ns"]), counts,
+                                   counts.astype(np.float64) * scale, bool(d["overrun"]),
+                                   d.get("part", settings.part), float(d.get("odr_hz", settings.odr_hz)),
+                                   d.get("temperature_c"), int(d.get("dropped_sets", 0)))
+                proc.on_accel(batch)
+            elif topic == "/gnss/raw":
+                proc.on_gnss_bytes(RawBytes(int(d["t_mono_ns"]), schemas.raw_bytes_data(d),
+                                            d.get("source", "gnss")))
+            elif topic == "/pps":
+                proc.on_pps(Edge(int(d["t_mono_ns"]), int(d.get("line_offset", 0)),
+                                 int(d.get("global_seqno", 0)), int(d["line_seqno"]), bool(d.get("rising", True))))
+            elif topic == "/imu/drdy":
+                proc.on_drdy_mono(d["t_mono_ns"])
+            proc.step(t_mono)
+            if not args.quiet and sys.stderr.isatty() and k % 2000 == 0:
+                sys.stderr.write(f"\r  replay {100.0 * k / n:5.1f} %")
+                sys.stderr.flush()
+        proc.finish()
+    finally:
+        rec.close()
+    files = sorted(tmp.glob("*.mcap"))
+    if not files:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise MidspanError(f"replay wrote nothing to {out}")
+    os.replace(files[0], out)
+    shutil.rmtree(tmp, ignore_errors=True)
+    if not args.quiet:
+        if sys.stderr.isatty():
+            sys.stderr.write("\r")
+        cut = [r for r in reports if not r.complete]
+        print(f"replayed {n} raw messages from {len(paths)} file(s) in {time.monotonic() - t0:.1f} s -> {out}"
+              + (f"; {len(cut)} file(s) were cut off and read up to the cut" if cut else ""))
+    return 0
