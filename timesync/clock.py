@@ -104,6 +104,7 @@ class PpsClock:
         passes this; conversions then use the messages if there are any.
     freq_walk: random walk of the host's rate, ns/s per sqrt(s) (q_d = freq_walk^2).
     max_freq_ppm: largest host rate error believed (the prior on the second edge).
+    startup_gate_ns: the gate while the model rests on its first few edges.
     relock_after: consecutive rejected but mutually consistent edges that
         rebuild the model (a phase step).
     label_votes: how many recent labels vote for the second.
@@ -116,14 +117,16 @@ class PpsClock:
                  gate_sigmas: float = 6.0, lock_pulses: int = 3,
                  holdover_after_ns: int = 1_500_000_000, max_holdover_sigma_ns: float = 1_000_000.0,
                  freq_walk: float = 10.0, phase_walk: float = 10.0, max_freq_ppm: float = 500.0,
-                 relock_after: int = 3, label_votes: int = 9,
-                 message_latency_ns: int = 0, message_sigma_ns: float = 100_000_000.0):
+                 relock_after: int = 4, label_votes: int = 9,
+                 message_latency_ns: int = 0, message_sigma_ns: float = 100_000_000.0,
+                 startup_gate_ns: float = 300_000.0):
         if lock_pulses < 2:
             raise TimeSyncError(f"lock_pulses must be at least 2 (rate needs two pulses), got {lock_pulses}")
         if min_gate_ns <= 0 or gate_sigmas <= 0 or pps_sigma_ns <= 0:
             raise TimeSyncError("pps_sigma_ns, min_gate_ns and gate_sigmas must be positive")
         self.pps_sigma_ns = float(pps_sigma_ns)
         self.min_gate_ns = float(min_gate_ns)
+        self.startup_gate_ns = float(startup_gate_ns)
         self.gate_sigmas = float(gate_sigmas)
         self.lock_pulses = int(lock_pulses)
         self.holdover_after_ns = int(holdover_after_ns)
@@ -141,6 +144,8 @@ class PpsClock:
         self._x = np.zeros(2)  # [phase relative to m_ref, d]
         self._P = np.zeros((2, 2))
         self._jitter2 = self.pps_sigma_ns ** 2
+        self._edges: deque[tuple[int, int]] = deque(maxlen=3)  # (pulse number, t_mono_ns) accepted
+        self._d2: deque[float] = deque(maxlen=32)  # |second differences| of consecutive edges
         self._model_start_ns: int | None = None
         self._consecutive = 0
         self._was_locked = False
@@ -173,6 +178,10 @@ class PpsClock:
             return True
         j, nu, S = self._innovation(m)
         gate = max(self.min_gate_ns, self.gate_sigmas * math.sqrt(S))
+        if self._consecutive < self.lock_pulses + 1:
+            # the first edges' rate rests on two or three pulses, one of which may carry a
+            # latency spike: a narrow gate would throw out the good edges that follow
+            gate = max(gate, self.startup_gate_ns)
         if j <= 0 or abs(nu) > gate:
             self.edges_rejected += 1
             self._rejected.append(m)
@@ -191,13 +200,17 @@ class PpsClock:
         self._m_ref = m
         self._n_ref = 0
         self._x = np.zeros(2)
-        self._P = np.diag([self._jitter2, (self.max_freq_ppm * 1e3) ** 2])
+        # a diffuse rate prior: the second edge alone sets the rate
+        r0 = max(self._jitter2, (self.startup_gate_ns / self.gate_sigmas) ** 2)
+        self._P = np.diag([r0, (100 * self.max_freq_ppm * 1e3) ** 2])
         self._model_start_ns = m
         self._cache()
         self._consecutive = 1
         self._K = None
         self._was_locked = False
         self._rejected.clear()
+        self._edges.clear()
+        self._edges.append((0, m))
         self.edges_accepted += 1
         self._revote()
 
@@ -228,11 +241,16 @@ class PpsClock:
     def _accept(self, m: int, j: int, nu: float, S: float) -> None:
         x, P = self._predict(j)
         x[0] += j * NS_PER_S
+        R = self._jitter2
+        if self._consecutive < self.lock_pulses + 1:
+            # an edge let in by the wide start-up gate may carry a latency spike: weigh it so
+            R = max(R, (self.startup_gate_ns / self.gate_sigmas) ** 2)
+        S = P[0, 0] + R
         Kg = P[:, 0] / S
         x = x + Kg * nu
         # Joseph form keeps P symmetric and positive
         IKH = np.eye(2) - np.outer(Kg, [1.0, 0.0])
-        P = IKH @ P @ IKH.T + np.outer(Kg, Kg) * self._jitter2
+        P = IKH @ P @ IKH.T + np.outer(Kg, Kg) * R
         self._x = np.array([x[0] - (m - self._m_ref), x[1]])  # re-reference to this edge
         self._P = P
         self._cache()
@@ -242,9 +260,16 @@ class PpsClock:
         self.edges_accepted += 1
         self._consecutive += 1
         self._note_lock()
-        if self._consecutive >= 3:
-            # innovation variance minus what the model predicted it to be
-            self._jitter2 = 0.9 * self._jitter2 + 0.1 * max(nu * nu - (S - self._jitter2), 1e4)
+        # jitter from second differences of consecutive edges (sqrt(6) sigma for white
+        # timing noise), by their median: spikes that pass the gate must not widen it
+        self._edges.append((self._n_ref, m))
+        if len(self._edges) >= 3:
+            (na, a), (nb, b), (nc, c) = self._edges[-3], self._edges[-2], self._edges[-1]
+            if nb - na == 1 and nc - nb == 1:
+                self._d2.append(abs((c - b) - (b - a)))
+                if len(self._d2) >= 5:
+                    sd = 1.4826 * float(np.median(self._d2)) / math.sqrt(6.0)
+                    self._jitter2 = max(sd * sd, 1e4)
         self._revote()
 
     def _note_lock(self) -> None:

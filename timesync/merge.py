@@ -65,11 +65,12 @@ class StreamMerger:
         now = int(now_gps_ns)
         self.accel_samples += len(t)
         self.max_lateness_ns = max(self.max_lateness_ns, now - int(t[0]))
-        if self._last_accel_t is not None and t[0] < self._last_accel_t:
-            raise TimeSyncError(f"accel run starting at t_gps_ns={int(t[0])} is before the previous run "
-                                f"ended ({self._last_accel_t}): runs must come in order")
-        self._last_accel_t = int(t[-1])
+        # samples behind what was delivered, or behind the previous run (a sample clock
+        # corrected backwards while it was still settling) cannot go out in order
         wm = self._watermark
+        if self._last_accel_t is not None and (wm is None or self._last_accel_t > wm):
+            wm = self._last_accel_t
+        self._last_accel_t = max(int(t[-1]), self._last_accel_t or int(t[-1]))
         if wm is not None and t[0] <= wm:
             # part or all of the run is behind what was already delivered
             k = int(np.searchsorted(t, wm, side="right"))

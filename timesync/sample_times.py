@@ -467,7 +467,9 @@ class SampleClock:
             return  # settled: check one read in 16
         k0, t0, p, sig = self._drdy_fit
         ks = (s - self._base - t0) / p + k0  # fractional edge number at s
-        ke = (e - self._base - t0) / p + k0
+        # the count is latched early in the transaction, not at its end (a burst of
+        # data can take longer than a sample period)
+        ke = (min(e, s + self.latch_window_ns) - self._base - t0) / p + k0
         margin = (3 * sig + 2_000) / p
         if math.floor(ks - margin) != math.floor(ke + margin):
             return  # an edge inside the read window: this read cannot tell

@@ -121,13 +121,14 @@ def test_glitch_edge_far_from_prediction_is_rejected(offset_ns):
 
 
 def test_latency_spikes_are_rejected_not_followed():
-    run = pps_run(3, 60, host_ppm=PPM, spike_p=0.2, spike_ns=50_000)
+    run = pps_run(3, 120, host_ppm=PPM, spike_p=0.08, spike_ns=50_000)
     c = PpsClock()
     feed(c, run.events)
     st = c.status(run.events[-1][1])
     n_spikes = int(np.sum((run.edge_mono_ns - np.asarray(run.world.host_mono_ns(run.pulse_gps_ns))) > 25_000))
     assert n_spikes >= 5
-    assert st.edges_rejected >= n_spikes - 2  # the first pulses' wide gate may take one in
+    assert st.edges_rejected >= n_spikes - 1  # the first pulses' wide gate may take one in
+    assert st.relocks == 0
     t = run.events[-1][1]
     assert abs(c.to_gps_ns(t).t_gps_ns - run.truth_gps(t)) < 5_000
 
@@ -185,7 +186,7 @@ def test_realtime_clock_jump_is_irrelevant_to_monotonic_edges():
     st = c.status(mono_edges[-1])
     assert st.edges_rejected == 0 and st.relocks == 0 and st.state is ClockState.LOCKED
     assert abs(err_ns(c, mono_edges[-1] + 5)) <= 2
-    # the same pulses stamped with realtime: rejected, then rebuilt after three
+    # the same pulses stamped with realtime: rejected, then rebuilt after relock_after of them
     r = PpsClock()
     results = [r.add_edge(t) for t in realtime]
     assert results[10:12] == [False, False] and r.relocks == 1

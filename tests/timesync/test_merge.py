@@ -107,6 +107,16 @@ def test_a_batch_behind_the_watermark_is_delivered_late():
     assert m.stats().accel_samples_late == 1
 
 
+def test_a_run_overlapping_the_previous_one_goes_out_late_not_misordered():
+    m = StreamMerger(max_delay_ns=0)
+    m.push_accel(np.array([10, 20], dtype=np.int64), np.zeros((2, 1)), now_gps_ns=5)
+    m.push_accel(np.array([15, 30], dtype=np.int64), np.ones((2, 1)), now_gps_ns=6, first_index=2)
+    out = m.pop(now_gps_ns=40)
+    assert out[0].late and out[0].t_gps_ns.tolist() == [15]
+    assert [int(t) for r in out[1:] for t in r.t_gps_ns] == [10, 20, 30]
+    assert m.stats().accel_samples_late == 1
+
+
 def test_gap_is_carried_with_the_run_after_it():
     m = StreamMerger(max_delay_ns=0)
     t, v = run_of(40, 10)
@@ -143,8 +153,5 @@ def test_bad_input_is_refused():
         m.push_accel(np.array([1, 2], dtype=np.int64), np.zeros((3, 1)), now_gps_ns=T0)
     with pytest.raises(TimeSyncError, match="backwards"):
         m.push_accel(np.array([2, 1], dtype=np.int64), np.zeros((2, 1)), now_gps_ns=T0)
-    m.push_accel(np.array([10, 20], dtype=np.int64), np.zeros((2, 1)), now_gps_ns=T0)
-    with pytest.raises(TimeSyncError, match="in order"):
-        m.push_accel(np.array([15], dtype=np.int64), np.zeros((1, 1)), now_gps_ns=T0)
     with pytest.raises(TimeSyncError, match="fix t_gps_ns"):
         m.push_fix(1.5, None, now_gps_ns=T0)
