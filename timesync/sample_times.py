@@ -294,10 +294,11 @@ class SampleClock:
     def _refit_fifo(self, s_rel: float) -> None:
         """Fit the sample-clock line to the read bounds ``T(x_b) > s_b`` of the window.
 
-        Rate: the upper hull's edge over the window's middle (its end edges
-        are short and noisy). Phase: the tightest read of the newer half with
-        that rate, raised by the expected slack of its reads. A drifting
-        oscillator is followed with a lag of half a window.
+        Rate: the upper hull's edge over the window's middle, refined to the
+        line through the tightest reads of the oldest and newest thirds.
+        Phase: the tightest read of the newer half with that rate, raised by
+        the expected slack of its reads. A drifting oscillator is followed
+        with a lag of about half a window.
         """
         start = bisect.bisect_left(self._ps, s_rel - self.window_ns)
         if start > 256:  # forget reads older than the window
@@ -315,6 +316,14 @@ class SampleClock:
         if span_ns >= 2 * NS_PER_S and n_pts >= 8:
             xq = X[0] + 0.5 * (X[-1] - X[0])
             _, slope = _hull_line(X, r, xq)
+            # refine: the line through the tightest reads of the oldest and the newest
+            # third, re-found under each new slope (a baseline of a third of the window
+            # at least, where the hull's middle edge may be short)
+            k = n_pts // 3
+            for _ in range(3):
+                ia = int(np.argmax(r[:k] - slope * X[:k]))
+                ib = n_pts - k + int(np.argmax(r[-k:] - slope * X[-k:]))
+                slope = float((r[ib] - r[ia]) / (X[ib] - X[ia]))
             p = p0 + slope
             if abs(p / self._p_nom - 1.0) > self.max_rate_error:
                 p, slope = p0, 0.0  # a line implying an impossible rate: keep the old one
