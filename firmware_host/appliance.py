@@ -37,6 +37,7 @@ class Appliance:
         self.ticks = 0
         self._next_supervise_ns = 0
         self.stopped_by = ""
+        self._last_state: dict[str, tuple[str, str]] = {}
 
     # -------------------------------------------------------------- one round
     def acquire(self) -> list[tuple[str, object]]:
@@ -80,6 +81,10 @@ class Appliance:
         self._next_supervise_ns = now_ns + NS
         for d in self.devices:
             h = d.health
+            if self._last_state.get(d.name) != (h.state, h.reason):
+                self._last_state[d.name] = (h.state, h.reason)
+                (log.info if h.state == "ok" else log.warning)("%s: %s%s", d.name, h.state,
+                                                               f" ({h.reason})" if h.reason else "")
             self.proc.set_device_health(d.name, h.state, h.reason, **d.counters())
         if self.notify is not None:
             self.notify.watchdog()

@@ -16,6 +16,7 @@ from .errors import USER_ERRORS
 # Subcommand modules, in the order ``midspan --help`` lists them.
 COMMAND_MODULES = [
     "cmd_simulate",
+    "cmd_run",
     "cmd_inspect",
     "cmd_replay",
     "cmd_fuse",

@@ -66,7 +66,7 @@ class ProcessorSettings:
     def from_config(cls, cfg) -> "ProcessorSettings":
         """From a validated ``firmware_host.config.Config``."""
         f = FusionConfig(sensor=SENSOR_MODELS[cfg["fusion.sensor_profile"]],
-                         lag_s=float(cfg["fusion.lag_s"]),
+                         lag_s=float(cfg["fusion.lag_s"]), block_s=float(cfg["fusion.block_s"]),
                          multipath_cutoff_hz=float(cfg["fusion.multipath_cutoff_hz"]),
                          gate_chi2=float(cfg["fusion.gate_chi2"]))
         return cls(odr_hz=float(cfg["accel.odr_hz"]), part=cfg["accel.part"], fusion=f,
