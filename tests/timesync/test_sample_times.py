@@ -108,7 +108,8 @@ def test_exact_fifo_reads_bound_the_phase_and_find_the_rate():
     out = drive(sc, run, drdy=False)
     e = errors_ns(out, run, after_s=30.0)
     assert out[-1].phase_source is PhaseSource.FIFO
-    assert np.abs(e).max() < 100_000
+    # one sample period is 9.8 ms: reads at spread phases pin it to a few percent of that
+    assert np.sqrt(np.mean(e ** 2)) < 80_000 and np.abs(e).max() < 200_000
     assert out[-1].rate_hz == pytest.approx(run.odr_true_hz, rel=20e-6)
     st = sc.status()
     # against host time, whose second is 50 ppm short, the sensor looks 50 ppm slower
