@@ -87,9 +87,10 @@ def raw_items(paths: list[str], reports: list[FileReport]):
             key = int(d["t_mono_ns"])
         # the live processing order when recorded (in_seq), else the read order
         seq = d.get("in_seq")
-        items.append(((seq if seq is not None else key), order[m.topic], len(items), key, m.topic, d))
+        items.append(((seq if seq is not None else key), order[m.topic], len(items), key, m.topic, d,
+                      m.log_time_ns))
     items.sort()
-    return [(key, o, i, topic, d) for (_s, o, i, key, topic, d) in items]
+    return [(key, topic, d, log_ns) for (_s, _o, _i, key, topic, d, log_ns) in items]
 
 
 def main(args) -> int:
@@ -126,7 +127,8 @@ def main(args) -> int:
     t0 = time.monotonic()
     n = len(items)
     try:
-        for k, (t_mono, _o, _i, topic, d) in enumerate(items):
+        for k, (t_mono, topic, d, log_ns) in enumerate(items):
+            last_log[0] = log_ns  # the log time of what has no GPS time yet: as recorded
             if topic == "/imu/raw":
                 counts = schemas.imu_raw_counts(d)
                 batch = AccelBatch(int(d["t_mono_start_ns"]), int(d["t_mono_ns"]), counts,

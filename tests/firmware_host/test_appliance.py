@@ -1,0 +1,149 @@
+"""The whole appliance on the twins: simulate, record, inspect, replay, stop."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from firmware_host.cli import main
+from firmware_host.mcap_read import iter_messages, summarize
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def simulate(tmp_path, *extra, name="run"):
+    out = tmp_path / name
+    summary = tmp_path / f"{name}.json"
+    rc = main(["simulate", "--no-modbus", "--quiet", "--out", str(out), "--summary-json", str(summary), *extra])
+    assert rc == 0
+    return out, json.loads(summary.read_text())
+
+
+@pytest.fixture(scope="module")
+def paper(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("paper")
+    return simulate(tmp, "--scenario", "paper", "--duration", "40")
+
+
+def test_simulate_summary_against_the_truth(paper):
+    _, s = paper
+    for key in ("fused_rms_m", "dynamic_rms_m", "modes_hz", "truth_modes_hz", "sample_time_error_us",
+                "dropped_samples"):
+        assert key in s
+    assert s["truth_modes_hz"] == [0.8, 2.0, 5.0]
+    assert s["fused_rms_m"] < 0.008  # GNSS alone is 10 mm
+    assert s["dropped_samples"] == 0
+    for f in (2.0, 5.0):
+        assert min(abs(m - f) for m in s["modes_hz"]) < 0.02
+    assert s["sample_time_error_us"]["samples"] > 3000
+    assert s["pps_state"] == "locked"
+
+
+def test_recording_has_every_topic_self_described(paper):
+    out, s = paper
+    summ = summarize(str(out))
+    for topic in ("/imu/raw", "/imu/accel", "/gnss/raw", "/gnss/fix", "/pps", "/timesync/state",
+                  "/fusion/state", "/fusion/modes", "/health", "/sim/truth"):
+        assert summ.topics[topic].count > 0, topic
+        assert summ.topics[topic].missing == 0
+    assert all(f.complete for f in summ.files)
+    meta = summ.metadata
+    assert "config" in meta and "devices" in meta
+    fix = next(iter_messages(str(out), topics=["/gnss/fix"])).data
+    assert fix["fix_type"] in ("none", "single", "dgps", "rtk_float", "rtk_fixed")
+    st = next(iter_messages(str(out), topics=["/fusion/state"])).data
+    for k in ("t_gps_ns", "height_m", "sigma_m", "dynamic_m", "vel_mps", "bias_mps2", "scale"):
+        assert k in st
+
+
+def test_replay_with_the_recorded_config_reproduces_the_fused_state(paper, tmp_path):
+    out, _ = paper
+    replayed = tmp_path / "replay.mcap"
+    assert main(["replay", str(out), "--out", str(replayed), "--quiet"]) == 0
+
+    def states(p):
+        return {m.data["t_gps_ns"]: (m.data["height_m"], m.data["sigma_m"], m.data["bias_mps2"])
+                for m in iter_messages(str(p), topics=["/fusion/state"])}
+
+    a, b = states(out), states(replayed)
+    assert len(a) > 3000 and a.keys() == b.keys()
+    assert all(a[t] == b[t] for t in a)
+    # another lag re-processes: the stream differs
+    other = tmp_path / "other.mcap"
+    assert main(["replay", str(out), "--out", str(other), "--quiet", "--lag-s", "0.5"]) == 0
+    c = states(other)
+    assert any(c[t] != a[t] for t in set(a) & set(c))
+
+
+def test_inspect_reads_a_file_cut_mid_write(paper, tmp_path, capsys):
+    out, _ = paper
+    f = sorted(out.glob("*.mcap"))[0]
+    cut = tmp_path / "cut.mcap"
+    data = f.read_bytes()
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    assert main(["inspect", str(cut), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["files"][0]["complete"] is False
+    assert rep["topics"]["/fusion/state"]["count"] > 1000
+    assert main(["inspect", str(f), "--plot", str(tmp_path / "plots")]) == 0
+    text = capsys.readouterr().out
+    assert "Table 2" in text and "fused" in text
+    assert (tmp_path / "plots" / "timeseries.png").stat().st_size > 10_000
+    assert (tmp_path / "plots" / "spectra.png").stat().st_size > 10_000
+
+
+def test_accelerometer_unplug_is_reported_and_recording_goes_on(tmp_path):
+    out, s = simulate(tmp_path, "--scenario", "wilford", "--duration", "40", "--fault", "accel_unplug:15:20")
+    states = [(m.data["devices"].get("accel", {}).get("state"), m.data["t_gps_ns"])
+              for m in iter_messages(str(out), topics=["/health"])]
+    seq = [st for st, _ in states if st]
+    assert "failed" in seq or "degraded" in seq
+    assert seq[-1] == "ok"  # replugged and reopened
+    assert s["dropped_samples"] > 0  # the lost samples are counted, not hidden
+    t_fused = np.array([m.data["t_gps_ns"] for m in iter_messages(str(out), topics=["/fusion/state"])])
+    assert (t_fused[-1] - t_fused[0]) / 1e9 > 30  # fusion kept going after the replug
+
+
+def test_sigterm_closes_the_files_within_five_seconds(tmp_path):
+    env = dict(os.environ, PYTHONPATH=ROOT)
+    out = tmp_path / "rt"
+    p = subprocess.Popen([sys.executable, "-m", "firmware_host", "simulate", "--realtime", "--duration", "120",
+                          "--no-modbus", "--quiet", "--out", str(out)], env=env,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    time.sleep(8)
+    t0 = time.monotonic()
+    p.send_signal(signal.SIGTERM)
+    p.wait(timeout=10)
+    assert time.monotonic() - t0 < 5.0
+    summ = summarize(str(out))
+    assert summ.files and all(f.complete for f in summ.files)
+    assert summ.topics["/imu/raw"].count > 10
+
+
+def test_motion_csv_drives_the_world(tmp_path):
+    t = np.arange(0, 30, 0.01)
+    h = 0.01 * np.sin(2 * np.pi * 1.3 * t)
+    csvp = tmp_path / "motion.csv"
+    csvp.write_text("time_s,height_m\n" + "".join(f"{a:.3f},{b:.6f}\n" for a, b in zip(t, h)))
+    _, s = simulate(tmp_path, "--scenario", "wilford", "--motion", str(csvp))
+    assert s["duration_s"] == pytest.approx(29.99, abs=0.02)
+    assert any(abs(m - 1.3) < 0.02 for m in s["modes_hz"])
+
+
+def test_gnss_capture_replayed_through_the_pty(tmp_path):
+    cap = os.path.join(ROOT, "tests", "data", "gnss", "ublox-zed-f9p-hp.log")
+    out, s = simulate(tmp_path, "--scenario", "wilford", "--gnss-replay", cap)
+    assert s["gnss_fixes"] >= 25  # the capture's 29 epochs, decoded on the real path
+    fixes = [m.data for m in iter_messages(str(out), topics=["/gnss/fix"])]
+    assert len(fixes) == s["gnss_fixes"]
+
+
+def test_bad_options_get_one_line(tmp_path, capsys):
+    assert main(["simulate", "--fault", "accel_unplug:x", "--out", str(tmp_path)]) == 2
+    assert "NAME:START" in capsys.readouterr().err
+    assert main(["simulate", "--motion", str(tmp_path / "none.csv"), "--out", str(tmp_path)]) == 2
+    assert "cannot read" in capsys.readouterr().err
