@@ -19,10 +19,17 @@ tracks ``[phase, d]``::
     m = [1 0] x + v,  v ~ N(0, jitter^2)
 
 with ``j`` the number of seconds since the last accepted pulse (a missed pulse
-is just ``j = 2``). The GPS second of pulse ``n`` is ``n + K``; each receiver
-label votes for ``K`` and the most common vote over the last labels wins, so a
-single mislabelled second (a receiver glitch, a UTC-derived label with a stale
-leap count) is outvoted and counted, never followed.
+is just ``j = 2``). An edge further than ``max(min_gate_ns, gate_sigmas *
+sqrt(S))`` from its prediction is rejected (a glitch, a latency spike); the
+jitter ``R`` is the median of the edges' second differences over sqrt(6), so
+spikes that pass the gate cannot widen it. The first edges pass a wider
+start-up gate with a matching ``R`` (one of the two pulses the first rate
+rests on may carry a spike).
+
+The GPS second of pulse ``n`` is ``n + K``; each receiver label votes for
+``K`` and the most common vote over the last labels wins (two agreeing votes
+at least), so a single mislabelled second (a receiver glitch, a UTC-derived
+label with a stale leap count) is outvoted and counted, never followed.
 
 Labels. An epoch ``E`` read at ``r`` is matched to the latest pulse at or
 before ``r - (E mod 1 s)`` (plus 1 ms tolerance): messages arrive after their
@@ -36,10 +43,14 @@ set) does not move them. A timestamp going backwards is refused; a phase step
 (edges consistently far from the prediction, as realtime-stamped edges would
 show) rebuilds the model after ``relock_after`` consistent edges.
 
-Without PPS the clock falls back on the message read times: the newest
-labels' lower latency envelope, shifted by the message latency calibrated
-while PPS was locked (or the declared ``message_latency_ns``), with the
-declared ``message_sigma_ns`` (or the calibrated spread) as uncertainty.
+Without PPS the clock falls back on the message read times, per message
+stream (``source``): the newest messages' lower latency envelope, shifted by
+the stream's smallest delay seen while PPS was locked (or the declared
+``message_latency_ns``), with the envelope's error against PPS on the same
+messages (or the declared ``message_sigma_ns``; never below 1 ms) as its
+sigma. A conversion uses whichever of PPS model and messages has the smaller
+sigma: PPS while locked and in holdover, the messages once holdover has run
+out (``max_holdover_sigma_ns``).
 
 Not thread-safe: one thread feeds it and asks it.
 """
@@ -151,6 +162,7 @@ class PpsClock:
         self._was_locked = False
         self._last_edge_ns: int | None = None  # last edge seen (accepted or not)
         self._rejected: list[int] = []  # consecutive rejected edges, for relock
+        self._first: list[int] | None = None  # the model's first edges, until checked together
 
         # labels: (read time minus the epoch's sub-second, GPS second)
         self._labels: deque[tuple[int, int]] = deque(maxlen=int(label_votes))
@@ -178,7 +190,7 @@ class PpsClock:
             return True
         j, nu, S = self._innovation(m)
         gate = max(self.min_gate_ns, self.gate_sigmas * math.sqrt(S))
-        if self._consecutive < self.lock_pulses + 1:
+        if self._first is not None:
             # the first edges' rate rests on two or three pulses, one of which may carry a
             # latency spike: a narrow gate would throw out the good edges that follow
             gate = max(gate, self.startup_gate_ns)
@@ -196,7 +208,7 @@ class PpsClock:
         self._accept(m, j, nu, S)
         return True
 
-    def _start(self, m: int) -> None:
+    def _start(self, m: int, startup: bool = True) -> None:
         self._m_ref = m
         self._n_ref = 0
         self._x = np.zeros(2)
@@ -211,6 +223,8 @@ class PpsClock:
         self._rejected.clear()
         self._edges.clear()
         self._edges.append((0, m))
+        # the first edges are kept to be checked together before the model trusts them
+        self._first = [m] if startup else None
         self.edges_accepted += 1
         self._revote()
 
@@ -242,7 +256,7 @@ class PpsClock:
         x, P = self._predict(j)
         x[0] += j * NS_PER_S
         R = self._jitter2
-        if self._consecutive < self.lock_pulses + 1:
+        if self._first is not None:
             # an edge let in by the wide start-up gate may carry a latency spike: weigh it so
             R = max(R, (self.startup_gate_ns / self.gate_sigmas) ** 2)
         S = P[0, 0] + R
@@ -260,6 +274,11 @@ class PpsClock:
         self.edges_accepted += 1
         self._consecutive += 1
         self._note_lock()
+        if self._first is not None:
+            self._first.append(m)
+            if len(self._first) >= self.lock_pulses + 2:
+                self._finish_startup()
+                return
         # jitter from second differences of consecutive edges (sqrt(6) sigma for white
         # timing noise), by their median: spikes that pass the gate must not widen it
         self._edges.append((self._n_ref, m))
@@ -271,6 +290,29 @@ class PpsClock:
                     sd = 1.4826 * float(np.median(self._d2)) / math.sqrt(6.0)
                     self._jitter2 = max(sd * sd, 1e4)
         self._revote()
+
+    def _finish_startup(self) -> None:
+        """Check the first edges together (a robust line through them), drop any that a
+        latency spike or glitch moved, and rebuild the model from the rest at full weight."""
+        t = np.asarray(self._first, dtype=np.int64)
+        self._first = None
+        rel = (t - t[0]).astype(np.float64)
+        n = np.rint(rel / self._per)
+        i, j = np.triu_indices(len(t), 1)
+        per = float(np.median((rel[j] - rel[i]) / (n[j] - n[i])))  # Theil-Sen
+        res = rel - float(np.median(rel - per * n)) - per * n
+        good = np.abs(res) <= self.min_gate_ns
+        if good.sum() < 3:
+            good[:] = True  # no majority to trust: keep them all at the start-up weight
+        kept = t[good]
+        accepted, missed, rejected = self.edges_accepted, self.pulses_missed, self.edges_rejected
+        self._start(int(kept[0]), startup=False)
+        for e in kept[1:]:
+            self._accept(int(e), *self._innovation(int(e)))
+        dropped = int((~good).sum())
+        self.edges_accepted = accepted - dropped
+        self.pulses_missed = missed
+        self.edges_rejected = rejected + dropped
 
     def _note_lock(self) -> None:
         if self._consecutive >= self.lock_pulses and self._K is not None:

@@ -10,31 +10,40 @@ sensor's rate against GPS is ``1e9 / p`` times the host's rate error.
 Phase from FIFO reads. A batch read between host ``s`` (``t_mono_start_ns``)
 and ``e`` (``t_mono_ns``) holds every sample made before the FIFO was latched,
 at an instant in ``[s, e]``; so the first sample *not* in it, index ``x``,
-was made after ``s``: ``T(x) > s``. Every batch gives that bound; the line is
-the upper hull of the points ``(x_b, s_b)`` at three quarters of the window
-(the linear-programming clock estimator of Moon, Skelly & Towsley, 1999),
-raised by the expected slack ``p / (N + 1)`` of N reads at uniformly spread
-phases. Scheduling and bus latency only make ``s`` earlier than the latch, so
-a late read (even by milliseconds) never pulls the line: the estimate rests
-on the reads with the least latency. It assumes the FIFO is latched at the
-start of the transaction (the count read first) and that the reads do not
-keep one phase against the sample clock (a read loop paced by the sensor's
-own FIFO interrupt would; use DRDY then).
+was made after ``s``: ``T(x) > s``. Every batch gives that bound, and the
+line lies on the upper envelope of the points ``(x_b, s_b)`` (the
+linear-programming clock estimator of Moon, Skelly & Towsley, 1999): its rate
+from the hull over the window's middle, refined through the tightest reads
+of the oldest and newest thirds; its phase from the tightest read of the
+newer half, raised by the expected slack ``p / (N + 1)`` of N reads at
+uniformly spread phases. Scheduling and bus latency only make ``s`` earlier
+than the latch, so a late read (even by milliseconds) never pulls the line:
+the estimate rests on the reads with the least latency. It assumes the FIFO
+count is latched early in the transaction (within ``latch_window_ns`` of
+``s``; the count is read first) and that the reads do not keep one phase
+against the sample clock (a read loop paced by the sensor's own FIFO
+interrupt would; wire DRDY then). A drifting oscillator is followed with a
+lag of about half the window.
 
 Phase from DRDY. When the DRDY/INT line is wired its edges (gpiod, a few us of
 jitter) are numbered by their spacing and fitted with a line over
 ``drdy_window`` edges; batches tie the edge numbers to sample indices (the
 edge count at the read start, voted over batches).
 
-Gaps. Before each batch is given times, the model predicts how many samples
-the sensor had made by the read: more than were counted means a gap of
+Gaps. When a batch is flagged (overrun bit, dropped sets, a failed read
+before it) the model predicts how many samples the sensor had made by the
+read's latch: more than were counted means a gap of
 exactly that many samples just before the batch (both parts lose the oldest
 entries on overrun), and later samples keep their own times. When a sample
-boundary lies inside the read window the count is ambiguous by one: an
-overrun batch is then held back one read, whose count settles it.
+boundary lies near the latch the count is ambiguous by one: an overrun batch
+is then held back (with the reads after it, up to ``max_hold_reads``) until a
+later read's count settles it. Without a loss flag (overrun bit, dropped
+sets, a failed read) no gap is ever inferred: the FIFO loses nothing silently.
 
-Cost is per batch, not per sample (numpy for the times; the envelope refit
-runs at most once per ``refit_interval_ns``). Not thread-safe.
+Cost is per batch, not per sample (times are affine in the sample index: a
+few numpy operations per batch; DRDY edges are numbered and fitted every 128
+edges; the envelope refit runs once per ``refit_interval_ns``). Not
+thread-safe.
 """
 from __future__ import annotations
 
