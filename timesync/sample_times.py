@@ -470,19 +470,17 @@ class SampleClock:
         else:
             self._drdy_fit = None
             self._drdy_off = None
-        # with DRDY in use the FIFO line is only the fallback: refit it less often
+        # with DRDY in use the FIFO line is only the fallback: refit it less often; while
+        # the line is young, more often
         interval = self.refit_interval_ns * (4 if self._drdy_fit is not None else 1)
-        if self._ps and (self._fit_at is None or s - self._fit_at >= interval or not self._fifo_locked):
+        if not self._fifo_locked:
+            interval = NS_PER_S // 2
+        if self._ps and (self._fit_at is None or s - self._fit_at >= interval or len(self._ps) < 16):
             self._refit_fifo(s_rel)
             self._fit_at = s
 
     def _vote_drdy_offset(self, x: int, s: int, e: int) -> None:
         """Tie DRDY edge numbers to sample indices: x is the first sample not latched."""
-        if self._drdy_fit is None:
-            return
-        if self._drdy_off is not None and self._drdy_off_votes.get(self._drdy_off, 0) >= 32 \
-                and self.batches % 16:
-            return  # settled: check one read in 16
         k0, t0, p, sig = self._drdy_fit
         ks = (s - self._base - t0) / p + k0  # fractional edge number at s
         # the count is latched early in the transaction, not at its end (a burst of
@@ -505,6 +503,7 @@ class SampleClock:
                 votes[kk] //= 2
 
     def _emit(self, n: int, s: int, e: int, gap: int, exact: bool, reason: str) -> BatchTimes:
+        """Give the batch its times (the hot path: kept to a few numpy operations)."""
         gaps: tuple[Gap, ...] = ()
         first = self._next + gap
         x = first + n
@@ -516,13 +515,18 @@ class SampleClock:
         self._next = x
         self._px.append(x)
         self._ps.append(s - self._base)
-        self._vote_drdy_offset(x, s, e)
-        phase, sigma = self._phase()
-        if phase is PhaseSource.DRDY:
-            k0, t0, p, _ = self._drdy_fit
+        fit = self._drdy_fit
+        if fit is not None and (self._drdy_off is None or self.batches % 16 == 0
+                                or self._drdy_off_votes.get(self._drdy_off, 0) < 32):
+            self._vote_drdy_offset(x, s, e)
+        if fit is not None and self._drdy_off is not None:
+            k0, t0, p, sigma = fit
+            phase = PhaseSource.DRDY
             rel0 = t0 + p * (first - self._drdy_off - k0) - self.drdy_delay_ns
         else:
             p = self._p
+            phase, sigma = (PhaseSource.FIFO, self._fifo_sigma) if self._fifo_locked \
+                else (PhaseSource.NOMINAL, self._p_nom)
             rel0 = self._A + p * (first - self._i_a)
         # every time is affine in the sample index: one multiply-add per array
         fl = math.floor(rel0)
@@ -542,8 +546,9 @@ class SampleClock:
         self.samples += n
         self.batches += 1
         ppm = self.clock.freq_ppm
-        rate = NS_PER_S / p * (1.0 + (ppm or 0.0) * 1e-6)
-        return BatchTimes(first, t_mono, t_gps, math.hypot(sigma, c_sigma), rate, phase, gaps, src)
+        rate = NS_PER_S / p * (1.0 + ppm * 1e-6) if ppm is not None else NS_PER_S / p
+        return BatchTimes(first, t_mono, t_gps, math.sqrt(sigma * sigma + c_sigma * c_sigma), rate,
+                          phase, gaps, src)
 
     def _gps_or_none(self, t_mono_ns: int) -> int | None:
         try:
