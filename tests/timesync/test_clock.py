@@ -307,3 +307,13 @@ def test_seeded_benchmark_scenario_error_and_honest_sigma():
     assert np.abs(errs).max() < 10_000
     z = np.sqrt(np.mean((errs / sig) ** 2))
     assert 0.3 < z < 2.0, f"normalised error {z}"
+
+
+def test_pps_returning_after_holdover_is_taken_back_without_a_relock():
+    c = exact_clock(20)
+    exact_clock(10, start=80, clock=c)  # a minute without pulses, then they return
+    t = mono(G0 + 89 * NS + 300_000_000)
+    st = c.status(t)
+    assert st.state is ClockState.LOCKED and st.relocks == 0 and st.edges_rejected == 0
+    assert st.pulses_missed == 60
+    assert abs(err_ns(c, t)) <= 2

@@ -286,3 +286,20 @@ def test_seeded_scenario_fifo_read_times_only(seed):
     sc = SampleClock(250.0, clock_for(w, 120))
     e = errors_ns(drive(sc, run, drdy=False), run, after_s=30.0)
     assert np.sqrt(np.mean(e ** 2)) < 150_000
+
+
+def test_lost_and_spurious_drdy_edges_do_not_move_the_times():
+    """gpiod drops 5 % of the DRDY events (line_seqno jumps) and a glitch adds an
+    edge 0.3 periods after some real ones."""
+    w = World(13, host_ppm=50.0)
+    run = accel_run(w, 40, seed=13)
+    rng = np.random.default_rng(13)
+    edges = run.drdy_mono_ns[rng.random(len(run.drdy_mono_ns)) > 0.05]
+    glitch_at = edges[rng.choice(len(edges), 40, replace=False)] + 3_000_000
+    edges = np.sort(np.concatenate([edges, glitch_at]))
+    run.drdy_mono_ns = edges
+    sc = SampleClock(ODR, clock_for(w, 40))
+    out = drive(sc, run, drdy=True)
+    assert out[-1].phase_source is PhaseSource.DRDY
+    e = errors_ns(out, run, after_s=5.0)
+    assert np.sqrt(np.mean(e ** 2)) < 5_000 and np.abs(e).max() < 50_000
