@@ -206,7 +206,7 @@ class PpsClock:
             return False
         self._rejected.clear()
         self._accept(m, j, nu, S)
-        return True
+        return self._m_ref == m  # False if the start-up check just dropped it
 
     def _start(self, m: int, startup: bool = True) -> None:
         self._m_ref = m
