@@ -116,6 +116,8 @@ class PpsClock:
     freq_walk: random walk of the host's rate, ns/s per sqrt(s) (q_d = freq_walk^2).
     max_freq_ppm: largest host rate error believed (the prior on the second edge).
     startup_gate_ns: the gate while the model rests on its first few edges.
+    edge_latency_ns: the host's mean interrupt latency, subtracted from every
+        edge (a bias no PPS statistic can see; measure it once on the box).
     relock_after: consecutive rejected but mutually consistent edges that
         rebuild the model (a phase step).
     label_votes: how many recent labels vote for the second.
@@ -130,7 +132,7 @@ class PpsClock:
                  freq_walk: float = 10.0, phase_walk: float = 10.0, max_freq_ppm: float = 500.0,
                  relock_after: int = 4, label_votes: int = 9,
                  message_latency_ns: int = 0, message_sigma_ns: float = 100_000_000.0,
-                 startup_gate_ns: float = 300_000.0):
+                 startup_gate_ns: float = 300_000.0, edge_latency_ns: int = 0):
         if lock_pulses < 2:
             raise TimeSyncError(f"lock_pulses must be at least 2 (rate needs two pulses), got {lock_pulses}")
         if min_gate_ns <= 0 or gate_sigmas <= 0 or pps_sigma_ns <= 0:
@@ -138,6 +140,7 @@ class PpsClock:
         self.pps_sigma_ns = float(pps_sigma_ns)
         self.min_gate_ns = float(min_gate_ns)
         self.startup_gate_ns = float(startup_gate_ns)
+        self.edge_latency_ns = int(edge_latency_ns)
         self.gate_sigmas = float(gate_sigmas)
         self.lock_pulses = int(lock_pulses)
         self.holdover_after_ns = int(holdover_after_ns)
@@ -179,7 +182,7 @@ class PpsClock:
     # ------------------------------------------------------------------ edges
     def add_edge(self, t_mono_ns: int) -> bool:
         """Feed one PPS edge; True if accepted, False if rejected as a glitch."""
-        m = _as_int("PPS edge t_mono_ns", t_mono_ns)
+        m = _as_int("PPS edge t_mono_ns", t_mono_ns) - self.edge_latency_ns
         if self._last_edge_ns is not None and m < self._last_edge_ns:
             raise TimeSyncError(
                 f"PPS edge t_mono_ns={m} is before the previous edge {self._last_edge_ns}: "

@@ -317,3 +317,30 @@ def test_pps_returning_after_holdover_is_taken_back_without_a_relock():
     assert st.state is ClockState.LOCKED and st.relocks == 0 and st.edges_rejected == 0
     assert st.pulses_missed == 60
     assert abs(err_ns(c, t)) <= 2
+
+
+# -- the drivers' PPS twin --------------------------------------------------------------------
+
+def test_the_drivers_pps_twin_with_glitches_and_drops():
+    """drivers.sim.pps_source: 6 us interrupt latency, 1 us jitter, 1 % spikes of
+    150 us mean, plus a spurious edge every second and 20 % of pulses dropped
+    for a while. Labels: TIM-TP 30 ms after each pulse."""
+    from drivers.sim.pps_source import SimPpsSource
+    from drivers.sim.world import Fault
+
+    w = World(21, host_ppm=PPM, faults=[Fault("pps_glitch", 20.0, 40.0), Fault("pps_drop", 50.0, 80.0)])
+    src = SimPpsSource(w)
+    c = PpsClock(edge_latency_ns=src.latency_ns)
+    errs = []
+    for k in range(1, 100):
+        t_pulse = w.t0_gps_ns + k * NS
+        for e in src.edges_until(t_pulse):
+            c.add_edge(e.t_mono_ns)
+        c.add_time_pulse(w.host_mono_ns(t_pulse + 30_000_000), t_pulse + NS)
+        if k > 5:
+            t = w.host_mono_ns(t_pulse + 600_000_000)
+            errs.append(c.to_gps_ns(t).t_gps_ns - w.gps_of_mono_ns(t))
+    st = c.status(w.host_mono_ns(w.t0_gps_ns + 99 * NS))
+    assert st.edges_rejected >= 20 and st.pulses_missed >= 3 and st.relocks == 0
+    assert st.state is ClockState.LOCKED
+    assert np.abs(errs).max() < 10_000 and np.sqrt(np.mean(np.square(errs))) < 2_000
