@@ -185,8 +185,8 @@ class PpsClock:
         m = _as_int("PPS edge t_mono_ns", t_mono_ns) - self.edge_latency_ns
         if self._last_edge_ns is not None and m < self._last_edge_ns:
             raise TimeSyncError(
-                f"PPS edge t_mono_ns={m} is before the previous edge {self._last_edge_ns}: "
-                "edges must be CLOCK_MONOTONIC timestamps in order")
+                f"PPS edge t_mono_ns={t_mono_ns} is before the previous edge "
+                f"{self._last_edge_ns + self.edge_latency_ns}: edges must be CLOCK_MONOTONIC timestamps in order")
         self._last_edge_ns = m
         if self._m_ref is None:
             self._start(m)
@@ -200,6 +200,7 @@ class PpsClock:
         if j <= 0 or abs(nu) > gate:
             self.edges_rejected += 1
             self._rejected.append(m)
+            del self._rejected[:-self.relock_after]
             if len(self._rejected) >= self.relock_after and self._consistent(self._rejected[-self.relock_after:]):
                 self.relocks += 1
                 pending = self._rejected[-self.relock_after:]
