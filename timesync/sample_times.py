@@ -89,7 +89,7 @@ def _hull_line(X: np.ndarray, r: np.ndarray, xq: float) -> tuple[float, float]:
     vectorised pass, and a near-flat cloud has few vertices.
     """
     b = int(np.argmax(r))
-    for _ in range(64):
+    for _ in range(256):  # a near-flat cloud has a handful of hull vertices; this is a bound
         if X[b] <= xq:
             m = X > X[b]
             if not m.any():
@@ -129,6 +129,7 @@ class SampleClock:
     latch_window_ns: the FIFO count is latched at most this long after
         ``t_mono_start_ns`` (used only to count a gap).
     max_hold_reads: reads an ambiguous overrun batch may be held for.
+    refit_interval_ns: how often the FIFO line is refitted (new tight reads are rare).
     """
 
     def __init__(self, odr_hz: float, clock: PpsClock, *, max_rate_error: float = 0.05,
@@ -159,7 +160,7 @@ class SampleClock:
         self._cands: set[int] = set()  # its possible gap sizes
         self._last_s: int | None = None
         self._failed = False  # a failed read since the last batch
-        # FIFO envelope: rows (x, s - base, e - base)
+        # FIFO envelope points, one per read
         self._px: list[int] = []  # per read: first sample index not latched
         self._ps: list[int] = []  # per read: t_mono_start_ns - base
         self._fit_at: int | None = None
