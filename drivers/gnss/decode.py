@@ -347,6 +347,15 @@ def _fix_type_pvt(msg, counters: DecoderCounters) -> FixType:
     return FixType.DGPS if getattr(msg, "diffSoln", 0) else FixType.SINGLE
 
 
+# The fields epoch assembly reads from each sentence (pynmeagps attribute names).
+_NMEA_FIELDS = {
+    "ZDA": ("time", "day", "month", "year"),
+    "RMC": ("time",),
+    "GGA": ("time", "lat", "lon", "quality", "numSV", "alt", "sep", "diffAge"),
+    "GST": ("time", "stdLat", "stdLong", "stdAlt"),
+}
+
+
 def _float_or_none(v) -> float | None:
     if v == "" or v is None:
         return None
@@ -529,6 +538,12 @@ class StreamDecoder:
     def _on_nmea(self, frame: Frame, out: list) -> None:
         msg, t = frame.msg, frame.t_mono_ns
         mid = msg.msgID
+        if any(not hasattr(msg, f) for f in _NMEA_FIELDS.get(mid, ())):
+            # pynmeagps sets an attribute only for the fields a sentence has:
+            # a short one (bytes lost whose XOR is 0, so the checksum still
+            # holds) would raise AttributeError below and cost the buffer.
+            self.counters.parse_errors += 1
+            return
         if mid == "ZDA":
             if msg.year and msg.month and msg.day and isinstance(msg.time, dt.time):
                 try:
