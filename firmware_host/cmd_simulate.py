@@ -119,6 +119,10 @@ def settings_for(sc) -> ProcessorSettings:
 
 
 def main(args) -> int:
+    import logging
+
+    logging.basicConfig(level=logging.ERROR if args.quiet else logging.WARNING,
+                        format="midspan simulate: %(name)s: %(message)s")
     sc, rig, duration = build(args)
     out_dir = Path(args.out)
     clock = rig.host_now_ns if not args.realtime else time.monotonic_ns

@@ -219,7 +219,7 @@ class EdgeDevice:
                 return []
             self.backoff.reset()
             self._opened_ns = now
-            self.health.set(DEGRADED, "no edge yet", now)
+            self.health.set(OK, "", now)  # silence only counts after silence_s
         try:
             edges = self.source.read_edges(timeout_s=0.0)
         except (DriverError, OSError, ValueError) as exc:

@@ -56,7 +56,7 @@ class ProcessorSettings:
     merge_delay_s: float = 0.5
     leap_s: int = 18
     stats_window_s: float = 60.0
-    modes_window_s: float = 120.0
+    modes_window_s: float = 300.0
     modes_every_s: float = 10.0
     timesync_every_s: float = 1.0
     health_every_s: float = 1.0

@@ -96,6 +96,10 @@ class SimAccel:
         self._bias = np.array(bias_mps2 if bias_mps2 is not None else
                               p.bias0_mps2 * self.rng.choice([-1.0, 1.0], 3), dtype=float)
         self._scale = np.array(scale if scale is not None else np.full(3, p.scale0), dtype=float)
+        # The given (or drawn) values are the part's turn-on errors; the Gauss-Markov
+        # processes wander around them (a bias does not decay to zero over minutes).
+        self._bias_on, self._scale_on = self._bias.copy(), self._scale.copy()
+        self._bias_gm, self._scale_gm = np.zeros(3), np.zeros(3)
         self._gm_t_gps_ns = world.t_gps_ns
         self.runs: list[_Run] = []
         self._t_gps_ns = world.t_gps_ns  # how far the model has been brought up to date
@@ -228,11 +232,13 @@ class SimAccel:
             return
         self._gm_t_gps_ns = t_gps_ns
         p = self.profile
-        for x, sigma, tau in ((self._bias, p.sigma_bias_mps2, p.tau_bias_s),
-                              (self._scale, p.sigma_scale, p.tau_scale_s)):
+        for x, sigma, tau in ((self._bias_gm, p.sigma_bias_mps2, p.tau_bias_s),
+                              (self._scale_gm, p.sigma_scale, p.tau_scale_s)):
             phi = math.exp(-dt / tau)
             x *= phi
             x += sigma * math.sqrt(1.0 - phi * phi) * self.rng.standard_normal(3)
+        self._bias = self._bias_on + self._bias_gm
+        self._scale = self._scale_on + self._scale_gm
 
     # -- truth for time sync and scoring ----------------------------------------
     def sample_times_gps_ns(self, t0_gps_ns: int, t1_gps_ns: int) -> np.ndarray:

@@ -1,0 +1,102 @@
+"""Does the live path lose anything to timing? ``simulate --scenario paper``
+against ``midspan fuse --mode online`` on the same sensor data.
+
+For each seed the whole appliance runs on the twins (real drivers, real
+serial bytes, PPS time sync, merge, live smoother). The same accelerometer
+samples - at their *true* conversion times - and the same decoded GNSS
+fixes then go through the offline tool's online mode, which is the live
+stream with perfect timing. Both are scored against the simulated truth
+over the same span.
+
+    .venv/bin/python benchmarks/live_vs_fuse.py [--seeds 10] [--gnss-hz 5]
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from firmware_host import cmd_simulate as cs  # noqa: E402
+from firmware_host.appliance import Appliance  # noqa: E402
+from firmware_host.devices import AccelDevice, EdgeDevice, GnssDevice  # noqa: E402
+from firmware_host.processor import Processor  # noqa: E402
+from fusion.online import fuse_online  # noqa: E402
+
+
+def run_seed(seed: int, gnss_hz: float | None, out_dir: str):
+    ns = argparse.Namespace(scenario="paper", duration=None, seed=seed, out=out_dir, realtime=False,
+                            summary_json=None, motion=None, gnss_replay=None, odr_hz=None, gnss_hz=gnss_hz,
+                            fault=[], modbus_port=0, no_modbus=True, tick_ms=None, quiet=True)
+    sc, rig, duration = cs.build(ns)
+    rec = cs.make_recorder(out_dir, rig, sc, ns, fsync=False, clock=rig.host_now_ns)
+    proc = Processor(cs.settings_for(sc), rec, None, truth=rig.truth_height_m, start_mono_ns=rig.host_now_ns())
+    pairs = []  # (measured xyz, true conversion times) of every FIFO read
+
+    def delivered(batch):
+        d = rig.sensor.take_delivered()
+        t = np.asarray(d.t_gps_ns, dtype=np.int64)
+        rig.true_sample_times.append(t)
+        if len(t) == len(batch):
+            pairs.append((np.asarray(batch.accel_mps2), t))
+
+    host = rig.host_now_ns
+    accel = AccelDevice(rig.make_accel, range_g=sc.range_g, odr_hz=sc.odr_hz, clock_ns=host, on_delivered=delivered)
+    app = Appliance(proc, accel, GnssDevice(rig.make_serial_reader(), clock_ns=host),
+                    EdgeDevice("pps", rig.make_pps, clock_ns=host), None, clock_ns=host,
+                    truth_times=rig.true_sample_times)
+    fixes = []
+    orig = proc._on_fix
+
+    def on_fix(fix):
+        fixes.append(fix)
+        orig(fix)
+    proc._on_fix = on_fix
+    app.run_stepped(rig, duration, cs.default_tick_s(sc.odr_hz))
+    app.close()
+    rec.close()
+    live_rms = float(np.sqrt(proc.err_sum2 / proc.err_n))
+    # the same data, perfect timing, through `fuse --mode online`
+    a3 = np.concatenate([p[0] for p in pairs])
+    ta = np.concatenate([p[1] for p in pairs])
+    v = a3 @ proc.up
+    t0 = ta[0]
+    fx = [f for f in fixes if f.fix_type.value != "none"]
+    tg = np.array([f.t_gps_ns for f in fx], dtype=np.int64)
+    s, *_ = fuse_online((ta - t0) * 1e-9, v, (tg - t0) * 1e-9, np.array([f.height_m for f in fx]),
+                        np.array([f.fix_type.gga_quality for f in fx]),
+                        np.array([np.nan if f.sigma_v_m is None else f.sigma_v_m for f in fx]),
+                        cs.settings_for(sc).fusion)
+    t_s = t0 + np.rint(s.time_s * 1e9).astype(np.int64)
+    e = s.height_m - rig.truth_height_m(t_s)
+    rig.close()
+    te = np.sqrt(proc.time_err_sum2 / proc.time_err_n) if proc.time_err_n else float("nan")
+    return live_rms, float(np.sqrt(np.mean(e * e))), te, proc.time_err_max
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--gnss-hz", type=float, default=None)
+    args = ap.parse_args(argv)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for seed in range(args.seeds):
+            rows.append(run_seed(seed, args.gnss_hz, f"{tmp}/{seed}"))
+            live, off, te, tmax = rows[-1]
+            print(f"seed {seed:2d}: live {live * 1e3:6.2f} mm   fuse --mode online {off * 1e3:6.2f} mm   "
+                  f"sample-time error RMS {te:7.1f} us (max {tmax:7.1f})", flush=True)
+    r = np.array(rows)
+    print(f"mean over {args.seeds} seeds: simulate (live) {r[:, 0].mean() * 1e3:.2f} mm, "
+          f"fuse --mode online on the same data with true sample times {r[:, 1].mean() * 1e3:.2f} mm; "
+          f"live / perfect-timing = {r[:, 0].mean() / r[:, 1].mean():.3f}; "
+          f"sample-time error RMS {np.nanmean(r[:, 2]):.1f} us")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
