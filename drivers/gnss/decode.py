@@ -244,13 +244,16 @@ class Framer:
         if lf < 0 and end == len(buf) and buf[-1] == 0x0D:
             end -= 1  # the CR of a CR LF split across reads
         bad = _NOT_NMEA.search(buf, 1, end)
-        if bad is not None:
-            # a byte no sentence holds before its CR LF: this one was cut short
-            self._reject(bad.start(), "truncated")
-            return True
-        inner = buf.find(b"$", 1, lf if lf >= 0 else MAX_NMEA_LEN)
+        # The sentence was cut short at whichever comes first: a new '$' or a
+        # byte no sentence holds before its CR LF. Checking the byte first
+        # claimed a longer span when both had arrived than when only the '$'
+        # had, so garbage_bytes depended on how the stream was chunked.
+        inner = buf.find(b"$", 1, bad.start() if bad is not None else (lf if lf >= 0 else MAX_NMEA_LEN))
         if inner > 0:
             self._reject(inner, "truncated")
+            return True
+        if bad is not None:
+            self._reject(bad.start(), "truncated")
             return True
         if lf < 0:
             if len(buf) >= MAX_NMEA_LEN:

@@ -59,3 +59,11 @@ def test_regression_short_gga_with_a_valid_checksum():
     out, cnt = decode_bytes(RMC + short + RMC + GGA)
     assert cnt.frames_nmea == 4 and cnt.parse_errors == 1
     assert sum(isinstance(v, GnssFix) for v in out) == 1  # the good epoch after it is not lost
+
+
+def test_regression_counters_do_not_depend_on_chunking():
+    # Found by test_mutated_captures_in_random_chunks: '$G$' then '\x00GGA,...'
+    # in two reads counted one garbage byte fewer than in one read, because
+    # the sentence's cut was placed at the '\x00' when it had arrived and at
+    # the inner '$' when it had not.
+    check_gnss_stream([b"$G$", b"\x00" + GGA[2:] + RMC])
