@@ -17,7 +17,7 @@ $(VENV)/.installed: pyproject.toml
 install: $(VENV)/.installed
 
 run: $(VENV)/.installed
-	$(VENV)/bin/midspan fuse
+	$(VENV)/bin/midspan simulate
 
 test: $(VENV)/.installed
 	bash .ci/system-deps

@@ -64,6 +64,45 @@ def recovery_time_s(t, err, sigma, t_back):
     return float("nan")
 
 
+def information_floor_mm(prof, duration_s=60.0, accel_hz=100.0, gnss_hz=5.0, sigma_m=0.01, outage=OUTAGE):
+    """RMS of the optimal smoother for this data, from the covariance alone.
+
+    An independent dense Kalman filter + RTS over [position, velocity, bias]
+    (white acceleration noise at the profile's VRW, the bias Gauss-Markov of
+    the profile, GNSS epochs at their rate with the outage): no estimator of
+    the antenna height that uses only this information can do better on
+    average. The scale factor and lever states only add to it.
+    """
+    dt = 1.0 / accel_hz
+    m = int(round(accel_hz / gnss_hz))
+    q = prof.vrw_mps_sqrt_s ** 2
+    eb = np.exp(-dt / prof.tau_bias_s)
+    Phi = np.array([[1, dt, -dt * dt / 2], [0, 1, -dt], [0, 0, eb]])
+    Q = np.zeros((3, 3))
+    Q[:2, :2] = q * np.array([[dt ** 3 / 3, dt ** 2 / 2], [dt ** 2 / 2, dt]])
+    Q[2, 2] = prof.sigma_bias_mps2 ** 2 * (1 - eb * eb)
+    P = np.diag([1.0, 1.0, max(prof.sigma_bias_mps2, 1e-3) ** 2])
+    H = np.array([[1.0, 0, 0]])
+    n = int(round(duration_s * accel_hz)) + 1
+    prior, post = [], []
+    for k in range(n):
+        if k:
+            P = Phi @ P @ Phi.T + Q
+        prior.append(P)
+        t = k * dt
+        if k % m == 0 and not (outage and outage[0] < t < outage[1]):
+            K = P @ H.T / (H @ P @ H.T + sigma_m ** 2)
+            P = (np.eye(3) - K @ H) @ P
+        post.append(P)
+    Ps = post[-1]
+    out = [Ps[0, 0]]
+    for k in range(n - 2, -1, -1):
+        C = post[k] @ Phi.T @ np.linalg.inv(prior[k + 1])
+        Ps = post[k] + C @ (Ps - prior[k + 1]) @ C.T
+        out.append(Ps[0, 0])
+    return float(np.sqrt(np.mean(out))) * 1e3
+
+
 def throughput(cfg: FusionConfig, duration_s=3000.0):
     d = paper_trial(0, duration_s=duration_s)
     var, init, stats = prepare(d.t_accel_s, d.accel_mps2, d.t_gnss_s, d.height_m, None, None, cfg)
@@ -147,10 +186,13 @@ def main(argv=None) -> int:
         f"{names[k].split(' (')[0]} max {max(out_max[k]) * 1e3:.1f} mm, RMS {m(out_rms[k]):.1f} mm" for k in out_max))
     print(f"time to recover after GNSS returns (causal error back within 3x its steady RMS for 1 s): "
           f"median {np.nanmedian(rec):.2f} s, max {np.nanmax(rec):.2f} s")
+    print(f"information floor (optimal smoother of position/velocity/bias on this data, outage included): "
+          f"{information_floor_mm(prof):.2f} mm; without the outage {information_floor_mm(prof, outage=None):.2f} mm")
     print(f"bias: mean error {np.mean(bias_err) * 1e3:+.2f} mm/s^2, RMS {np.mean(bias_rms) * 1e3:.2f} mm/s^2 "
-          f"(truth starts at {prof.bias0_mps2 * 1e3:.1f} mm/s^2 = 12 mg)")
+          f"(truth starts at {(prof.bias0_mps2 + prof.bias_on_mps2) * 1e3:.1f} mm/s^2 = 12 mg)")
     print(f"scale factor: mean error {np.mean(scale_err) * 1e6:+.0f} ppm, RMS {np.mean(scale_rms) * 1e6:.0f} ppm "
-          f"(truth starts at 4000 ppm)")
+          f"(truth starts at 4000 ppm; 0.4 % of a 10 mm deflection is 0.04 mm, 250x below the GNSS noise: "
+          f"not observable in 60 s, so it stays near its prior)")
     print(f"frequencies (fused): all of 0.8/2/5 Hz within 0.01 Hz and nothing else in {freq_ok}/{args.seeds} seeds; "
           f"max error {max(freq_err):.4f} Hz; extra modes {extra}")
     if not args.no_throughput:
