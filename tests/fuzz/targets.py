@@ -184,16 +184,20 @@ def check_adxl345_decode(raw: bytes) -> None:
 class HostileAccel:
     """An accelerometer that answers its ID and configuration registers like
     the part (a register file with auto-increment), and after ``hostile()``
-    gives arbitrary bytes for every other read and fails transactions where
-    told: a damaged sensor, a noisy bus, or another master on it.
+    gives arbitrary bytes for reads of ``hostile_regs`` (all but the IDs when
+    None) and fails transactions where told: a damaged sensor, a noisy bus,
+    or another master on it.
     Implements the sim bus's device protocol."""
 
-    def __init__(self, address: int, ids: dict[int, int], pool: bytes, fail_at: dict[int, int]):
+    def __init__(self, address: int, ids: dict[int, int], pool: bytes, fail_at: dict[int, int],
+                 hostile_regs: set[int] | None = None):
         self.address = address
         self.regs = bytearray(256)
         for a, v in ids.items():
             self.regs[a] = v
         self.ids = set(ids)
+        # None: every register but the IDs is hostile (configuration read-back too)
+        self.hostile_regs = hostile_regs
         self.pool = pool or b"\x00"
         self.pos = 0
         self.fail_at = fail_at  # transaction number (after hostile()) -> errno
@@ -220,7 +224,8 @@ class HostileAccel:
             self.regs[(self._ptr + i) & 0xFF] = b
 
     def i2c_read(self, n: int) -> bytes:
-        if self._hostile and self._ptr not in self.ids:
+        if self._hostile and self._ptr not in self.ids and (
+                self.hostile_regs is None or self._ptr in self.hostile_regs):
             out = bytes(self.pool[(self.pos + i) % len(self.pool)] for i in range(n))
             self.pos += n
             return out
@@ -232,7 +237,8 @@ class HostileAccel:
         pass
 
 
-def check_driver_hostile(part: str, pool: bytes, fail_at: dict[int, int], reads: int) -> None:
+def check_driver_hostile(part: str, pool: bytes, fail_at: dict[int, int], reads: int,
+                         data_only: bool = True) -> None:
     """read_fifo over the sim bus with arbitrary register contents: an AccelBatch
     with plausible samples, or a DriverError; never another exception."""
     from drivers.accel import regmap as rm
@@ -246,12 +252,20 @@ def check_driver_hostile(part: str, pool: bytes, fail_at: dict[int, int], reads:
 
     world = World(seed=1)
     bus = SimI2CBus(world, latency=NoLatency())
+    # data_only: the status, FIFO and data registers are hostile, the
+    # configuration reads back what was written (reads go on); else all are.
     if part == "adxl355":
-        ids = {rm.ADXL355.addr(k): v for k, v in rm.ADXL355.ids.items()} | {rm.ADXL355.addr("REVID"): 1}
-        dev, cls, odr, limit, max_sets = HostileAccel(0x1D, ids, pool, fail_at), ADXL355, 1000, 1 << 19, 33
+        m = rm.ADXL355
+        ids = {m.addr(k): v for k, v in m.ids.items()} | {m.addr("REVID"): 1}
+        data = {m.addr(k) for k in ("STATUS", "FIFO_ENTRIES", "TEMP", "FIFO_DATA")}
+        dev = HostileAccel(0x1D, ids, pool, fail_at, data if data_only else None)
+        cls, odr, limit, max_sets = ADXL355, 1000, 1 << 19, 33
     else:
-        ids = {rm.ADXL345.addr(k): v for k, v in rm.ADXL345.ids.items()}
-        dev, cls, odr, limit, max_sets = HostileAccel(0x53, ids, pool, fail_at), ADXL345, 800, 1 << 15, 33
+        m = rm.ADXL345
+        ids = {m.addr(k): v for k, v in m.ids.items()}
+        data = {m.addr(k) for k in ("INT_SOURCE", "FIFO_STATUS", "DATAX")}
+        dev = HostileAccel(0x53, ids, pool, fail_at, data if data_only else None)
+        cls, odr, limit, max_sets = ADXL345, 800, 1 << 15, 33
     bus.attach(dev)
     acc = cls(bus, dev.address, clock=bus.clock, stuck_timeout_s=0.001)
     acc.probe()
