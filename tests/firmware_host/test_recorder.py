@@ -574,3 +574,29 @@ def test_unusable_folder_is_reported_not_raised(tmp_path):
     assert rec.write("/pps", T0_GPS, schemas.pps(Edge(1, 18, 1, 1))) is False
     assert rec.stats.dropped == {"/pps": 1}
     rec.close()
+
+
+def _write_sequence(out: Path, fast: bool) -> list[Path]:
+    """Every topic, times out of order, small chunks (many chunk ends), two files."""
+    clock = FakeClock()
+    rec = Recorder(out, clock=clock, fsync=False, chunk_size=4096, max_file_bytes=60_000,
+                   utc_clock=lambda: gps_to_unix_ns(T0_GPS, 18))
+    rec.fast_path = fast
+    rng = np.random.default_rng(7)
+    for k in range(120):
+        t = T0_GPS + k * NS // 10 + int(rng.integers(-NS // 5, NS // 5))  # not monotonic
+        clock.t = k * NS // 10
+        for topic, tg, payload in _all_topic_payloads(k, t)[0]:
+            assert rec.write(topic, tg, payload)
+        rec.write("/pps", None, schemas.pps(Edge(t_mono_ns=k, line_offset=1, global_seqno=k, line_seqno=k)))
+    rec.close()
+    return rec.files
+
+
+def test_fast_message_path_writes_the_same_bytes_as_mcap_add_message(tmp_path):
+    fast = _write_sequence(tmp_path / "fast", True)
+    public = _write_sequence(tmp_path / "public", False)
+    assert len(fast) == len(public) >= 2
+    for a, b in zip(fast, public):
+        assert a.name == b.name
+        assert a.read_bytes() == b.read_bytes(), f"{a.name} differs from mcap's own add_message"
