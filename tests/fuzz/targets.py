@@ -315,8 +315,6 @@ def check_config_text(text: str) -> None:
 
 def toml_value(v) -> str:
     """A Python value as a TOML literal (for generated configuration files)."""
-    import json
-
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, int):
@@ -328,12 +326,26 @@ def toml_value(v) -> str:
             return "inf" if v > 0 else "-inf"
         return repr(v)
     if isinstance(v, str):
-        return json.dumps(v, ensure_ascii=True)
+        return toml_str(v)
     if isinstance(v, list):
         return "[" + ", ".join(toml_value(x) for x in v) + "]"
     if isinstance(v, dict):
-        return "{" + ", ".join(f"{json.dumps(str(k))} = {toml_value(x)}" for k, x in v.items()) + "}"
-    return json.dumps(str(v))
+        return "{" + ", ".join(f"{toml_str(str(k))} = {toml_value(x)}" for k, x in v.items()) + "}"
+    return toml_str(str(v))
+
+
+def toml_str(s: str) -> str:
+    """A TOML basic string (JSON's surrogate-pair escapes are not TOML)."""
+    out = []
+    for ch in s:
+        o = ord(ch)
+        if ch in '"\\':
+            out.append("\\" + ch)
+        elif o < 0x20 or o == 0x7F:
+            out.append(f"\\u{o:04X}")
+        else:
+            out.append(ch)
+    return '"' + "".join(out) + '"'
 
 
 # ============================================================ fuse CSV reader
