@@ -40,7 +40,10 @@ def read_table(path: str, required: list[str], optional: list[str] = (), integer
         names = [h.strip() for h in header]
         for col in required:
             if col not in names:
-                raise InputError(path, 1, f"missing column '{col}' (the header has: {', '.join(names)})")
+                # repr() for a name with control characters: a raw \x0b or \r would
+                # break the one-line message over lines (or inject terminal escapes)
+                shown = ", ".join(n if n.isprintable() else repr(n) for n in names)
+                raise InputError(path, 1, f"missing column '{col}' (the header has: {shown})")
         wanted = [c for c in list(required) + list(optional) if c in names]
         idx = {c: names.index(c) for c in wanted}
         data: dict[str, list[float]] = {c: [] for c in wanted}

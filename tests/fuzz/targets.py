@@ -363,7 +363,8 @@ def check_read_table(content: bytes, folder: str) -> None:
         check_increasing(t)
         median_rate_hz(t)
     except InputError as exc:
-        assert str(exc).startswith(path) and "\n" not in str(exc), str(exc)
+        # one line in every sense: splitlines() also breaks at \x0b, \x1c.. \x1e, \x85
+        assert str(exc).startswith(path) and len(str(exc).splitlines()) == 1, str(exc)
         return
     n = len(t)
     assert n > 0 and len(t.lines) == n
