@@ -103,7 +103,7 @@ class AccelBatch:
     each sample its GPS time from the sensor's sample clock.
     """
 
-    t_mono_start_ns: int  # host monotonic just before the FIFO transaction
+    t_mono_start_ns: int  # host monotonic just before the drain's first read (the one latching the FIFO count)
     t_mono_ns: int  # host monotonic when the transaction returned
     counts: np.ndarray  # (n, 3) int32, raw register counts, sensor axes x, y, z
     accel_mps2: np.ndarray  # (n, 3) float64, specific force, m/s^2, sensor axes

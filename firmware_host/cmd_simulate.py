@@ -50,8 +50,11 @@ def add_parser(sub) -> None:
     p.add_argument("--gnss-replay", metavar="CAPTURE", help="feed a real receiver capture through the pty")
     p.add_argument("--odr-hz", type=float, help="accelerometer output rate (default: the scenario's)")
     p.add_argument("--gnss-hz", type=float, help="GNSS navigation rate (default: the scenario's)")
-    p.add_argument("--fault", action="append", default=[], metavar="NAME:START:END",
-                   help="switch a fault on over [START, END) s of world time (repeatable)")
+    p.add_argument("--fault", action="append", default=[], metavar="NAME:START:END[:k=v,...]",
+                   help="switch a fault on over [START, END) s of world time, with the twin's "
+                        "parameters, e.g. i2c_errors:10:20:p=0.3,errno=EIO (repeatable)")
+    p.add_argument("--no-scenario-faults", action="store_true",
+                   help="leave out the scenario's own faults (only the --fault switches apply)")
     p.add_argument("--modbus-port", type=int, default=5020, help="Modbus TCP port on 127.0.0.1 (0: any free)")
     p.add_argument("--no-modbus", action="store_true", help="do not serve Modbus")
     p.add_argument("--tick-ms", type=float, default=None, help="acquisition period (default from the rate)")
@@ -65,22 +68,43 @@ def default_tick_s(odr_hz: float, fifo_sets: int = 32) -> float:
 
 
 def parse_faults(specs: list[str]) -> tuple[Fault, ...]:
+    """``NAME:START[:END[:key=value,...]]``; a value is an int, a float, an errno name or text."""
     out = []
     for spec in specs:
-        parts = spec.split(":")
+        parts = spec.split(":", 3)
         try:
             name, start = parts[0], float(parts[1])
             end = float(parts[2]) if len(parts) > 2 and parts[2] else float("inf")
         except (IndexError, ValueError):
-            raise ConfigError(f"--fault {spec!r}: expected NAME:START[:END] in seconds") from None
-        out.append(Fault(name, start, end))
+            raise ConfigError(f"--fault {spec!r}: expected NAME:START[:END[:key=value,...]] in seconds") from None
+        params = {}
+        for item in (parts[3].split(",") if len(parts) > 3 and parts[3] else []):
+            key, eq, text = item.partition("=")
+            if not eq or not key.strip():
+                raise ConfigError(f"--fault {spec!r}: parameter {item!r} is not key=value")
+            params[key.strip()] = _fault_value(text.strip())
+        out.append(Fault(name, start, end, params))
     return tuple(out)
+
+
+def _fault_value(text: str):
+    import errno
+
+    for conv in (int, float):
+        try:
+            return conv(text)
+        except ValueError:
+            pass
+    # errno=EIO: the twins raise OSError with an integer errno
+    return getattr(errno, text) if text.startswith("E") and isinstance(getattr(errno, text, None), int) else text
 
 
 def build(args):
     from dataclasses import replace
 
     sc = scenario(args.scenario, args.duration)
+    if getattr(args, "no_scenario_faults", False):
+        sc = replace(sc, faults=())
     if args.odr_hz:
         sc = replace(sc, odr_hz=args.odr_hz)
     if args.gnss_hz:
@@ -106,7 +130,9 @@ def make_recorder(out_dir: str, rig: SimRig, sc, args, fsync: bool, clock) -> Re
                     "gnss": f"simulated receiver on {rig.receiver.port_path}",
                     "pps": "simulated PPS" if rig.capture is None else "none"},
         "simulation": {"scenario": sc.name, "description": sc.description, "seed": args.seed,
-                       "faults": [f"{f.name}:{f.start_s}:{f.end_s}" for f in w.faults]},
+                       "faults": [f"{f.name}:{f.start_s}:{f.end_s}"
+                                   + (":" + ",".join(f"{k}={v}" for k, v in f.params.items()) if f.params else "")
+                                   for f in w.faults]},
     }
     return Recorder(out_dir, metadata=meta, leap_s=w.leap_s, clock=clock, fsync=fsync,
                     utc_clock=lambda: gps_to_unix_ns(w.t_gps_ns, w.leap_s),
@@ -209,6 +235,7 @@ def summarize(proc: Processor, rig: SimRig, duration: float, wall_s: float, cpu_
         "modes_hz": modes, "truth_modes_hz": list(truth), "modes_matched_hz": matched,
         "sample_time_error_us": {"rms": rms(proc.time_err_sum2, proc.time_err_n),
                                  "max": proc.time_err_max if proc.time_err_n else None,
+                                 "mean": proc.time_err_sum / proc.time_err_n if proc.time_err_n else None,
                                  "samples": proc.time_err_n},
         "dropped_samples": int(proc.dropped_samples),
         "samples_read": int(proc.samples_in), "samples_fused": int(proc.samples_fused),

@@ -137,6 +137,7 @@ class Processor:
         self._truth_split: CausalSplitter | None = None
         self._pending_accel: deque[tuple] = deque()  # batches the sample clock holds back
         self.time_err_sum2 = 0.0  # sample-time error against the simulated truth, us^2
+        self.time_err_sum = 0.0  # its signed sum, us (a mean shows a bias, not jitter)
         self.time_err_n = 0
         self.time_err_max = 0.0
         self.cpu_s = 0.0
@@ -171,6 +172,7 @@ class Processor:
                 e_us = (bt.t_gps_ns - truth) * 1e-3
                 if True:
                     self.time_err_sum2 += float(np.sum(e_us * e_us))
+                    self.time_err_sum += float(np.sum(e_us))
                     self.time_err_n += len(e_us)
                     self.time_err_max = max(self.time_err_max, float(np.max(np.abs(e_us))))
         self.cpu_s += time.process_time() - t0

@@ -94,6 +94,7 @@ class ADXL345(Accelerometer):
         return not self.dev.read_reg(R.addr("POWER_CTL")) & rm.ADXL345_POWER_MEASURE
 
     def _drain(self) -> AccelBatch:
+        t0 = self.clock.monotonic_ns()  # before the read that latches the FIFO count
         src, status = self.dev.read_many(((R.addr("INT_SOURCE"), 1), (R.addr("FIFO_STATUS"), 1)))
         overrun = bool(src[0] & rm.ADXL345_INT_OVERRUN)
         if overrun:
@@ -104,7 +105,6 @@ class ADXL345(Accelerometer):
         n_reported = remaining
         retries_before = self.dev.counters.retries
         chunks = []
-        t0 = self.clock.monotonic_ns()
         while remaining > 0:
             k = min(remaining, SETS_PER_TXN)
             got = self.dev.read_many(((R.addr("FIFO_STATUS"), 1),) + ((R.addr("DATAX"), 6),) * k)

@@ -165,6 +165,9 @@ class ADXL355(Accelerometer):
         return bool(self.dev.read_reg(R.addr("POWER_CTL")) & rm.ADXL355_POWER_STANDBY)
 
     def _drain(self) -> AccelBatch:
+        # The batch's start time is taken before the read that latches the FIFO
+        # count: time sync places the newest counted sample before that latch.
+        t0 = self.clock.monotonic_ns()
         status, entries = self.dev.read_regs(R.addr("STATUS"), 2)  # STATUS, FIFO_ENTRIES
         # STATUS is also read at the end of every FIFO transaction, so this
         # FIFO_OVR covers only the time since the last read ended.
@@ -175,7 +178,6 @@ class ADXL355(Accelerometer):
                 self._count("overruns")
             return self._empty_batch(ovr_before, status=status, fifo_entries=0)
         retries_before = self.dev.counters.retries
-        t0 = self.clock.monotonic_ns()
         raw, after = self.dev.read_many(((R.addr("FIFO_DATA"), 3 * n), (R.addr("STATUS"), 1)))
         t1 = self.clock.monotonic_ns()
         overrun = ovr_before or bool(after[0] & rm.ADXL355_STATUS_FIFO_OVR)
