@@ -10,7 +10,10 @@ record, so building them needs no hardware.
 I2C adapter reports for a transient fault (EREMOTEIO: no acknowledge or an
 aborted transfer; ETIMEDOUT: clock stretching or a stuck bus; EIO) a bounded
 number of times and counts each retry. ENXIO/ENODEV (no device answers on
-adapters that say so) are not retried. Whatever gives up raises a
+adapters that say so) are not retried. On an SMBus-only adapter (no
+``I2C_FUNC_I2C``: a PC's SMBus controller, the kernel's i2c-stub) each read
+of a ``read_many`` becomes its own SMBus read (byte, or I2C block of at most
+32 bytes); longer reads there are a clear :class:`~drivers.errors.DriverError`. Whatever gives up raises a
 :class:`~drivers.errors.DriverError` that names the bus, the address and the
 operation.
 """
@@ -24,12 +27,16 @@ from typing import Callable, Protocol, Sequence
 
 from smbus2 import i2c_msg
 
-from .errors import DeviceIOError, DeviceNotFound
+from .errors import DeviceIOError, DeviceNotFound, DriverError
 
 TRANSIENT_ERRNOS = frozenset({errno.EREMOTEIO, errno.ETIMEDOUT, errno.EIO})
 ABSENT_ERRNOS = frozenset({errno.ENXIO, errno.ENODEV})
 # The kernel's I2C_RDWR_IOCTL_MAX_MSGS: more messages in one ioctl give EINVAL.
 I2C_RDWR_MAX_MSGS = 42
+# <linux/i2c.h>: I2C_FUNC_I2C (the adapter does plain, combined I2C transfers)
+# and I2C_SMBUS_BLOCK_MAX (the longest SMBus block).
+I2C_FUNC_I2C = 0x00000001
+I2C_SMBUS_BLOCK_MAX = 32
 
 
 class I2CBus(Protocol):
@@ -124,6 +131,9 @@ class I2CDevice:
             if not 0 <= reg <= 0xFF or not 1 <= n <= 0xFFFF:
                 raise ValueError(f"bad read of {n} bytes at register 0x{reg:02x}")
 
+        if self._smbus_only():
+            return self._retry(self._what(reads), lambda: self._smbus_reads(reads))
+
         def op():
             msgs = []
             for reg, n in reads:
@@ -132,9 +142,31 @@ class I2CDevice:
             self.bus.i2c_rdwr(*msgs)
             return [bytes(m) for m in msgs[1::2]]
 
-        what = "reading register 0x%02x (%d bytes)" % reads[0] if len(reads) == 1 else \
+        return self._retry(self._what(reads), op)
+
+    @staticmethod
+    def _what(reads: Sequence[tuple[int, int]]) -> str:
+        return "reading register 0x%02x (%d bytes)" % reads[0] if len(reads) == 1 else \
             f"reading {len(reads)} register blocks from 0x{reads[0][0]:02x}"
-        return self._retry(what, op)
+
+    def _smbus_only(self) -> bool:
+        """True for an adapter that says (I2C_FUNCS) it cannot do I2C_RDWR."""
+        funcs = getattr(self.bus, "funcs", None)  # smbus2 reads I2C_FUNCS at open
+        return isinstance(funcs, int) and not funcs & I2C_FUNC_I2C
+
+    def _smbus_reads(self, reads: Sequence[tuple[int, int]]) -> list[bytes]:
+        # Separate transactions, not one: registers read here are not latched
+        # together, which the parts' multi-byte data registers rely on only
+        # within one read (each read below is still one transaction).
+        for reg, n in reads:
+            if n > I2C_SMBUS_BLOCK_MAX:
+                raise DriverError(
+                    f"{self.where}: reading {n} bytes at register 0x{reg:02x} needs a combined "
+                    f"I2C transaction (I2C_RDWR), which {self.bus_name} cannot do (an SMBus-only "
+                    f"adapter: its block reads stop at {I2C_SMBUS_BLOCK_MAX} bytes); use an I2C "
+                    f"adapter such as the Raspberry Pi's")
+        return [bytes([self.bus.read_byte_data(self.address, reg)]) if n == 1 else
+                bytes(self.bus.read_i2c_block_data(self.address, reg, n)) for reg, n in reads]
 
     def write_reg(self, register: int, value: int) -> None:
         if not 0 <= register <= 0xFF or not 0 <= value <= 0xFF:

@@ -1,0 +1,80 @@
+"""One VM boot per test session: the in-VM checks' results for the HIL tests.
+
+Skips (with the reason) when no kernel with gpio-sim, no QEMU or no busybox
+can be had here, or when ``MIDSPAN_HIL=0``. A VM that boots but does not
+deliver results is a failure, with the console and the guest's log.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shlex
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from . import vm
+
+REPO = Path(__file__).resolve().parents[2]
+VM_TIMEOUT_S = float(os.environ.get("MIDSPAN_HIL_TIMEOUT_S", "100"))
+
+
+def guest_script(results: str = "/tmp/hil/results.json") -> str:
+    """The guest's /bin/sh script: the project's own Python and venv, over the 9p root."""
+    py = shlex.quote(sys.executable)
+    return "\n".join([
+        "set -u",
+        f"cd {shlex.quote(str(REPO))}",
+        # The host's root is read-only in the VM: no bytecode, HOME in the tmpfs.
+        "export PYTHONDONTWRITEBYTECODE=1 HOME=/tmp LC_ALL=C.UTF-8",
+        f"export PYTHONPATH={shlex.quote(str(REPO))}",
+        f"exec {py} -m tests.hil.guest {results}",
+        "",
+    ])
+
+
+@pytest.fixture(scope="session")
+def hil_image():
+    if os.environ.get("MIDSPAN_HIL") == "0":
+        pytest.skip("MIDSPAN_HIL=0: hardware-in-the-loop VM tests switched off")
+    try:
+        vm.qemu_binary()
+        return vm.prepare()
+    except vm.HilUnavailable as e:
+        pytest.skip(f"HIL VM unavailable: {e}")
+
+
+@pytest.fixture(scope="session")
+def hil_run(hil_image, tmp_path_factory):
+    share = tmp_path_factory.mktemp("hil-share")
+    run = vm.run_vm(hil_image, guest_script(), share, timeout_s=VM_TIMEOUT_S)
+    return run
+
+
+@pytest.fixture(scope="session")
+def hil_results(hil_run):
+    out = hil_run.share / "results.json"
+    if not out.exists():
+        log = hil_run.share / "guest.log"
+        pytest.fail(f"the HIL VM gave no results (qemu rc {hil_run.returncode}"
+                    f"{', killed by timeout' if hil_run.returncode == 124 else ''}, guest rc "
+                    f"{hil_run.guest_rc}, {hil_run.wall_s:.1f} s)\n--- console ---\n"
+                    f"{hil_run.console[-3000:]}\n--- guest.log ---\n"
+                    f"{log.read_text()[-3000:] if log.exists() else '(none)'}")
+    return json.loads(out.read_text())
+
+
+@pytest.fixture
+def check(hil_results, request):
+    """The data of the in-VM check named by the test's ``check_name`` marker argument."""
+    name = request.node.get_closest_marker("check").args[0]
+    res = hil_results["checks"][name]
+    if not res["ok"]:
+        pytest.fail(f"in-VM check {name} raised:\n{res['error']}")
+    return res["data"]
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "check(name): the in-VM check whose results a HIL test asserts on")
