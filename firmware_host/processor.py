@@ -170,11 +170,10 @@ class Processor:
             if (truth is not None and bt.t_gps_ns is not None and len(truth) == len(bt)
                     and bt.phase_source.value != "nominal"):
                 e_us = (bt.t_gps_ns - truth) * 1e-3
-                if True:
-                    self.time_err_sum2 += float(np.sum(e_us * e_us))
-                    self.time_err_sum += float(np.sum(e_us))
-                    self.time_err_n += len(e_us)
-                    self.time_err_max = max(self.time_err_max, float(np.max(np.abs(e_us))))
+                self.time_err_sum2 += float(np.sum(e_us * e_us))
+                self.time_err_sum += float(np.sum(e_us))
+                self.time_err_n += len(e_us)
+                self.time_err_max = max(self.time_err_max, float(np.max(np.abs(e_us))))
         self.cpu_s += time.process_time() - t0
 
     def on_failed_read(self, t_mono_start_ns: int, t_mono_ns: int) -> None:

@@ -102,6 +102,24 @@ def _phit_m_phi(M, tmp, dt, p02, p03, p12, p13, eb, ef):
         M[j, 4] = tmp[j, 4]
 
 
+@njit(cache=True, inline="always")
+def _congruence(A, M, tmp, out):
+    """out <- A M A' for a symmetric M (out may be M itself)."""
+    for j in range(5):
+        for k in range(5):
+            s = 0.0
+            for m in range(5):
+                s += A[j, m] * M[m, k]
+            tmp[j, k] = s
+    for j in range(5):
+        for k in range(j, 5):
+            s = 0.0
+            for m in range(5):
+                s += tmp[j, m] * A[k, m]
+            out[j, k] = s
+            out[k, j] = s
+
+
 @njit(cache=True)
 def forward(t, kind, val, raw, r, qa, x, P, carry, prm, o_x, o_P, o_upd, o_y, o_S, o_K, o_phi):
     """Run the filter over nodes ``0..n-1`` (time-ordered); updates x, P, carry in place.
@@ -188,20 +206,10 @@ def forward(t, kind, val, raw, r, qa, x, P, carry, prm, o_x, o_P, o_upd, o_y, o_
                             A[j, k] = 1.0 if j == k else 0.0
                         A[j, 0] -= o_K[i, j]
                         A[j, 4] -= o_K[i, j]
+                    _congruence(A, P, tmp, P)
                     for j in range(5):
                         for k in range(5):
-                            s = 0.0
-                            for m in range(5):
-                                s += A[j, m] * P[m, k]
-                            tmp[j, k] = s
-                    for j in range(5):
-                        for k in range(j, 5):
-                            s = 0.0
-                            for m in range(5):
-                                s += tmp[j, m] * A[k, m]
-                            s += o_K[i, j] * r[i] * o_K[i, k]
-                            P[j, k] = s
-                            P[k, j] = s
+                            P[j, k] += o_K[i, j] * r[i] * o_K[i, k]
                     # feedback and reset (the error state is zero again)
                     for j in range(5):
                         x[j] += o_K[i, j] * y
@@ -265,19 +273,7 @@ def backward(o_x, o_P, o_upd, o_y, o_S, o_K, o_phi, lam, Lam, k_hi, k_lo, k_out,
                 lt[j] = s
             lt[0] -= yS
             lt[4] -= yS
-            for j in range(5):
-                for m in range(5):
-                    s = 0.0
-                    for q in range(5):
-                        s += C[j, q] * Lam[q, m]
-                    tmp[j, m] = s
-            for j in range(5):
-                for m in range(j, 5):
-                    s = 0.0
-                    for q in range(5):
-                        s += tmp[j, q] * C[m, q]
-                    Lt[j, m] = s
-                    Lt[m, j] = s
+            _congruence(C, Lam, tmp, Lt)
             iS = 1.0 / S
             Lt[0, 0] += iS
             Lt[0, 4] += iS
