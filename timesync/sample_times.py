@@ -57,6 +57,10 @@ from .errors import TimeSyncError
 from .types import NS_PER_S, BatchTimes, Gap, PhaseSource, SampleClockStatus, TimeSource
 
 
+_FIFO_LOCK_SPAN_NS = 10 * NS_PER_S  # reads over this long before the FIFO phase is trusted
+_FIFO_LOCK_READS = 32
+
+
 class _Ring:
     """Two float columns keeping the newest ``cap`` rows (amortised O(1) append)."""
 
@@ -340,7 +344,7 @@ class SampleClock:
             h = n_pts // 2
             rh = r[h:] - slope * X[h:]
             A = float(rh.max()) + p / (n_pts - h + 1)
-            self._fifo_locked = span_ns >= 10 * NS_PER_S and n_pts >= 32
+            self._fifo_locked = span_ns >= _FIFO_LOCK_SPAN_NS and n_pts >= _FIFO_LOCK_READS
             self._fifo_sigma = math.hypot(self.fifo_sigma_ns, 3.0 * p / (n_pts - h + 1))
             # reads of the newest interval that started after the sample the line says
             # they did not hold: the line was late there (diagnostic)
@@ -476,6 +480,8 @@ class SampleClock:
         interval = self.refit_interval_ns * (4 if self._drdy_fit is not None else 1)
         if not self._fifo_locked:
             interval = NS_PER_S // 2
+            if self._ps and s_rel - self._ps[0] >= _FIFO_LOCK_SPAN_NS and len(self._ps) >= _FIFO_LOCK_READS:
+                interval = 0  # enough reads to lock on: do it at once
         if self._ps and (self._fit_at is None or s - self._fit_at >= interval or len(self._ps) < 16):
             self._refit_fifo(s_rel)
             self._fit_at = s
