@@ -110,6 +110,20 @@ def _sleep_until(t_ns: int) -> None:
             time.sleep((left - 2_000_000) / 1e9)
 
 
+def warm_clock_code() -> None:
+    """Run a throwaway PpsClock through lock on made-up edges: the first pass
+    through its numpy paths costs a few hundred ms under TCG, which inside
+    the paced loop would put the next pulses late."""
+    from timesync.clock import PpsClock
+
+    c = PpsClock()
+    for i in range(12):
+        c.add_edge(10**12 + i * 10**9)
+        c.add_epoch(10**12 + i * 10**9 + 10**8, (G0_S + i) * 10**9)
+        c.status(10**12 + i * 10**9 + 10**8)
+    c.to_gps_ns(10**12 + 12 * 10**9)
+
+
 def check_gpio_sim_pps() -> dict:
     """Edges through the real GpiodEdgeSource into the real PpsClock, at a sped-up rate.
 
@@ -144,6 +158,7 @@ def check_gpio_sim_pps() -> dict:
         sim.pull(0, True)
         warmup = [e.line_seqno for e in src.read_edges(timeout_s=0.5)]
         sim.pull(0, False)
+        warm_clock_code()
         t0 = time.monotonic_ns() + 50_000_000
         dil = lambda t: t0 + (t - t0) * k  # noqa: E731
         for i in range(n_pulses):

@@ -28,6 +28,7 @@ results out.
 """
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
 import lzma
@@ -352,6 +353,13 @@ def prepare(cache_dir: Path = CACHE_DIR, refresh: bool | None = None) -> VmImage
         if b"ld-linux" in f.read(4096):  # a PT_INTERP: dynamically linked
             raise HilUnavailable(f"{BUSYBOX} is dynamically linked; the initramfs needs busybox-static")
     cache_dir.mkdir(parents=True, exist_ok=True)
+    # Two test runs at once (two engineers, or CI beside a developer) share the cache.
+    with open(cache_dir / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        return _prepare_locked(cache_dir, refresh, busybox, t0)
+
+
+def _prepare_locked(cache_dir: Path, refresh: bool, busybox: Path, t0: float) -> VmImage:
     current = cache_dir / "kernel.json"  # which prepared kernel is current
     kdir = None
     if current.exists() and not refresh:
