@@ -218,9 +218,8 @@ def _r(x: float | None, digits: int) -> float | None:
     if x is None:
         return None
     x = float(x)
-    if not math.isfinite(x):
-        return None
-    return round(x, digits)
+    # x - x is 0 only for finite x (NaN and inf give NaN): isfinite without the call
+    return round(x, digits) if x - x == 0.0 else None
 
 
 def _ra(a: Any, digits: int) -> list:
@@ -306,20 +305,121 @@ def pps(edge: Any, t_gps_ns: int | None = None) -> dict:
             "line_seqno": int(edge.line_seqno), "rising": bool(edge.rising)}
 
 
+class _Encoded(dict):
+    """A payload dict that carries its own JSON, made when it was built.
+
+    The per-sample topics (``/fusion/state``, ``/sim/truth``) are written
+    hundreds to thousands of times a second with one fixed shape; their
+    builders format the JSON with one template (the same bytes the encoder
+    would write: ``float.__repr__`` for floats, as ``json`` uses) instead of
+    walking the dict again. Any change to the dict drops the cached JSON, so
+    ``encode`` then falls back to the encoder.
+    """
+
+    __slots__ = ("json",)
+
+    def __setitem__(self, k, v):
+        self.json = None
+        dict.__setitem__(self, k, v)
+
+    def __delitem__(self, k):
+        self.json = None
+        dict.__delitem__(self, k)
+
+    def __ior__(self, other):
+        self.json = None
+        return dict.__ior__(self, other)
+
+    def update(self, *a, **kw):
+        self.json = None
+        dict.update(self, *a, **kw)
+
+    def setdefault(self, k, default=None):
+        self.json = None
+        return dict.setdefault(self, k, default)
+
+    def pop(self, *a):
+        self.json = None
+        return dict.pop(self, *a)
+
+    def popitem(self):
+        self.json = None
+        return dict.popitem(self)
+
+    def clear(self):
+        self.json = None
+        dict.clear(self)
+
+
+_KEY_JSON: dict[str, str] = {}
+
+
+def _key_json(k: Any) -> str | None:
+    """``"key":`` as the encoder writes it (None: not a str key, leave it to the encoder)."""
+    if type(k) is not str:
+        return None
+    j = _KEY_JSON.get(k)
+    if j is None:
+        j = _KEY_JSON[k] = json.dumps(k) + ":"
+    return j
+
+
+def _with_extra(head: str, extra: dict) -> str | None:
+    """The template's fields plus extra fields of plain finite float / int type, else None."""
+    parts = [head]
+    for k, v in extra.items():
+        kj = _key_json(k)
+        tv = type(v)
+        if kj is None:
+            return None
+        if tv is float:
+            if v - v != 0.0:  # NaN or infinite: the encoder's fallback writes null
+                return None
+            parts.append("," + kj + float.__repr__(v))
+        elif tv is int:
+            parts.append("," + kj + int.__repr__(v))
+        elif v is None:
+            parts.append("," + kj + "null")
+        else:
+            return None
+    return "".join(parts)
+
+
+_FS_KEYS = ("t_gps_ns", "height_m", "sigma_m", "dynamic_m", "vel_mps", "bias_mps2", "scale")
+_FS_TEMPLATE = ('{"t_gps_ns":%d,"height_m":%r,"sigma_m":%r,"dynamic_m":%r,'
+                '"vel_mps":%r,"bias_mps2":%r,"scale":%r')
+_ST_TEMPLATE = '{"t_gps_ns":%d,"height_m":%r'
+
+
 def fusion_state(t_gps_ns: int, height_m: float, sigma_m: float, dynamic_m: float,
                  vel_mps: float, bias_mps2: float, scale: float, **extra: Any) -> dict:
     """``/fusion/state`` for one epoch (extra fields are kept as given)."""
-    out = {"t_gps_ns": int(t_gps_ns), "height_m": _r(height_m, _RES["m"]),
-           "sigma_m": _r(sigma_m, _RES["m"]), "dynamic_m": _r(dynamic_m, _RES["m"]),
-           "vel_mps": _r(vel_mps, _RES["mps"]), "bias_mps2": _r(bias_mps2, _RES["mps2"]),
-           "scale": _r(scale, _RES["scale"])}
-    out.update(extra)
+    m = _RES["m"]
+    vals = (int(t_gps_ns), _r(height_m, m), _r(sigma_m, m), _r(dynamic_m, m),
+            _r(vel_mps, _RES["mps"]), _r(bias_mps2, _RES["mps2"]), _r(scale, _RES["scale"]))
+    out = _Encoded(zip(_FS_KEYS, vals))
+    js = None
+    if None not in vals:
+        js = _FS_TEMPLATE % vals
+        if extra:  # (extra cannot replace a field: they are all named parameters)
+            dict.update(out, extra)
+            js = _with_extra(js, extra)
+    elif extra:
+        dict.update(out, extra)
+    out.json = None if js is None else (js + "}").encode()
     return out
 
 
 def sim_truth(t_gps_ns: int, height_m: float, **extra: Any) -> dict:
-    out = {"t_gps_ns": int(t_gps_ns), "height_m": _r(height_m, _RES["m"])}
-    out.update({k: (_r(v, _RES["m"]) if isinstance(v, float) else v) for k, v in extra.items()})
+    t, h = int(t_gps_ns), _r(height_m, _RES["m"])
+    out = _Encoded(t_gps_ns=t, height_m=h)
+    js = None if h is None else _ST_TEMPLATE % (t, h)
+    if extra:
+        ex = {k: (_r(v, _RES["m"]) if isinstance(v, float) else v) for k, v in extra.items()}
+        dict.update(out, ex)
+        if js is not None:
+            js = _with_extra(js, ex)
+    out.json = None if js is None else (js + "}").encode()
     return out
 
 
@@ -328,6 +428,8 @@ _ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
 
 def encode(payload: Mapping) -> bytes:
     """Compact JSON; NaN and infinities (not JSON) become null, numpy values plain."""
+    if type(payload) is _Encoded and payload.json is not None:
+        return payload.json
     try:
         return _ENCODER.encode(payload).encode()
     except (ValueError, TypeError):
