@@ -117,6 +117,26 @@ class RecordingSummary:
         }
 
 
+class _Bounded:
+    """A file whose ``read(n)`` never asks for more than the file has left.
+
+    The mcap reader reads a length field and then that many bytes; a damaged
+    length (of a record, or of the data inside a chunk: ``record_size_limit``
+    only bounds the former) made that one read allocate it first, a
+    MemoryError for 2**60 and gigabytes of RAM on a Pi for less.
+    """
+
+    def __init__(self, fh, size: int):
+        self._fh, self._left = fh, size
+
+    def read(self, n: int = -1) -> bytes:
+        if n < 0 or n > self._left:
+            n = self._left
+        data = self._fh.read(n)
+        self._left -= len(data)
+        return data
+
+
 def _records(path: str, report: FileReport, metadata: dict | None) -> Iterator[tuple[str, Message, Channel, Schema | None]]:
     """Messages of one file in file order; stops quietly at a cut."""
     schemas: dict[int, Schema] = {}
@@ -127,7 +147,8 @@ def _records(path: str, report: FileReport, metadata: dict | None) -> Iterator[t
         with open(path, "rb") as fh:
             # emit_chunks: a chunk whose data is damaged (CRC, zstd) is skipped
             # and counted, and reading goes on with the next record.
-            reader = StreamReader(fh, emit_chunks=True, record_size_limit=1 << 30)
+            reader = StreamReader(_Bounded(fh, report.bytes), emit_chunks=True,
+                                  record_size_limit=report.bytes)
             for outer in reader.records:
                 if isinstance(outer, Chunk):
                     try:

@@ -1,0 +1,93 @@
+"""Fuzzing the MCAP reader of inspect/replay (firmware_host/mcap_read.py) and
+the two commands on mutated and truncated real recordings: a partial read
+with a report of why it stopped, or exit 2 with one line; never a traceback
+or a hang."""
+from __future__ import annotations
+
+import tempfile
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from tests.fuzz.strategies import ci, mcap_record_offsets, mutated
+from tests.fuzz.targets import check_inspect_cli, check_mcap_reader, check_replay_cli, make_recording
+
+
+@pytest.fixture(scope="module")
+def recording() -> bytes:
+    with tempfile.TemporaryDirectory() as d:
+        return make_recording(d, 12.0)
+
+
+@pytest.fixture(scope="module")
+def folder():
+    with tempfile.TemporaryDirectory() as d:
+        yield d
+
+
+def damaged(data: bytes, max_ops: int = 4):
+    return mutated([data], max_ops=max_ops, hot=mcap_record_offsets(data))
+
+
+def test_the_unmutated_recording_reads_whole(recording, folder):
+    # the seed itself is complete, and replay and inspect accept it: the
+    # mutations start from a file that reaches every stage
+    from firmware_host.mcap_read import FileReport, iter_messages
+
+    check_mcap_reader(recording, folder)
+    reps: list[FileReport] = []
+    topics = {m.topic for m in iter_messages(f"{folder}/fuzzed.mcap", reports=reps)}
+    assert reps[0].complete and {"/imu/raw", "/gnss/raw", "/pps", "/fusion/state"} <= topics
+    check_inspect_cli(recording, folder)
+    check_replay_cli(recording, folder)
+
+
+def test_cut_at_every_record_boundary(recording, folder):
+    # what kill -9 or a power cut leaves: the file ends at, or just inside, a record
+    # (every 5th record, and the summary section whole: the time budget of CI)
+    offsets = mcap_record_offsets(recording)
+    for off in offsets[::5] + offsets[-12:]:
+        for cut in (off, off + 1, off + 20):
+            check_mcap_reader(recording[:cut], folder)
+
+
+@ci(60)
+@given(st.data())
+def test_reader_on_mutated_recordings(recording, folder, data):
+    check_mcap_reader(data.draw(damaged(recording, 6)), folder)
+
+
+@ci(12)
+@given(st.data())
+def test_inspect_on_mutated_recordings(recording, folder, data):
+    check_inspect_cli(data.draw(damaged(recording)), folder)
+
+
+@ci(6)
+@given(st.data())
+def test_replay_on_mutated_recordings(recording, folder, data):
+    check_replay_cli(data.draw(damaged(recording)), folder)
+
+
+# ---- regressions: inputs the fuzzer found -------------------------------------
+
+def test_regression_chunk_with_a_huge_data_length(recording, folder):
+    # Found by test_reader_on_mutated_recordings: a flipped bit in the length
+    # of a chunk's records field made the mcap reader call read(2**60) on the
+    # file, which raised MemoryError out of iter_messages (and would allocate
+    # gigabytes for a smaller wrong length) instead of reading up to it.
+    import struct
+
+    from firmware_host.mcap_read import FileReport, iter_messages
+
+    chunks = [o for o in mcap_record_offsets(recording) if recording[o] == 0x06]
+    at = chunks[1] + 9 + 8 + 8 + 8 + 4  # start/end time, uncompressed size and crc
+    name_len = struct.unpack_from("<I", recording, at)[0]
+    at += 4 + name_len
+    bad = bytearray(recording)
+    struct.pack_into("<Q", bad, at, 1 << 60)
+    check_mcap_reader(bytes(bad), folder)
+    reps: list[FileReport] = []
+    msgs = list(iter_messages(f"{folder}/fuzzed.mcap", reports=reps))
+    assert msgs and not reps[0].complete and reps[0].error  # the first chunk's messages, and why it stopped
