@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import queue
+import sys
 import threading
 import time
 from typing import Callable
@@ -114,6 +115,11 @@ class Appliance:
         """Wall-clock time: acquisition in its own thread, processing here."""
         q: queue.Queue = queue.Queue(maxsize=10_000)
         errors: list[BaseException] = []
+        # Processing, Modbus and acquisition share the GIL: a short switch
+        # interval lets the acquisition thread in within ~1 ms of its wake-up,
+        # well inside the FIFO's 32 ms at 1 kHz.
+        old_switch = sys.getswitchinterval()
+        sys.setswitchinterval(0.001)
 
         def acquisition() -> None:
             next_t = time.monotonic()
@@ -159,6 +165,7 @@ class Appliance:
         finally:
             stop.set()
             th.join(timeout=2.0)
+            sys.setswitchinterval(old_switch)
             while True:
                 try:
                     self.feed(q.get_nowait())

@@ -107,7 +107,7 @@ def main(args) -> int:
     notify.ready(f"recording to {cfg['recorder.out_dir']}")
     log.info("midspan %s running: %s", __version__, cfg.source)
     try:
-        app.run_threaded(stop, default_tick_s(float(cfg["accel.odr_hz"])), duration_s=args.duration)
+        app.run_threaded(stop, default_tick_s(float(cfg["accel.odr_hz"]), share=0.25), duration_s=args.duration)
     finally:
         notify.stopping("closing recordings")
         t0 = time.monotonic()

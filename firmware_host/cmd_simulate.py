@@ -53,6 +53,9 @@ def add_parser(sub) -> None:
     p.add_argument("--fault", action="append", default=[], metavar="NAME:START:END[:k=v,...]",
                    help="switch a fault on over [START, END) s of world time, with the twin's "
                         "parameters, e.g. i2c_errors:10:20:p=0.3,errno=EIO (repeatable)")
+    p.add_argument("--max-file-s", type=float, default=3600.0, help="start a new recording file after S s")
+    p.add_argument("--min-free-mb", type=float, default=512.0,
+                   help="free-disk floor of the recorder (oldest recordings deleted to keep it)")
     p.add_argument("--no-scenario-faults", action="store_true",
                    help="leave out the scenario's own faults (only the --fault switches apply)")
     p.add_argument("--modbus-port", type=int, default=5020, help="Modbus TCP port on 127.0.0.1 (0: any free)")
@@ -62,9 +65,10 @@ def add_parser(sub) -> None:
     p.set_defaults(func=main)
 
 
-def default_tick_s(odr_hz: float, fifo_sets: int = 32) -> float:
-    """Drain the FIFO when it is about half full: 10 samples a read at 100 Hz, 16 at 1 kHz."""
-    return min(0.1, max(0.002, 0.5 * fifo_sets / odr_hz))
+def default_tick_s(odr_hz: float, fifo_sets: int = 32, share: float = 0.5) -> float:
+    """Drain the FIFO when ``share`` of it is full: at one half, 10 samples a read at
+    100 Hz and 16 at 1 kHz; the threaded schedule uses a quarter, for margin."""
+    return min(0.1, max(0.002, share * fifo_sets / odr_hz))
 
 
 def parse_faults(specs: list[str]) -> tuple[Fault, ...]:
@@ -135,6 +139,8 @@ def make_recorder(out_dir: str, rig: SimRig, sc, args, fsync: bool, clock) -> Re
                                    for f in w.faults]},
     }
     return Recorder(out_dir, metadata=meta, leap_s=w.leap_s, clock=clock, fsync=fsync,
+                    max_file_s=getattr(args, "max_file_s", 3600.0),
+                    min_free_bytes=int(getattr(args, "min_free_mb", 512.0) * 2**20),
                     utc_clock=lambda: gps_to_unix_ns(w.t_gps_ns, w.leap_s),
                     prefix=f"sim-{sc.name}", extra_topics={"/imu/drdy": DRDY_TOPIC})
 
@@ -174,7 +180,7 @@ def main(args) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    tick_s = (args.tick_ms / 1e3) if args.tick_ms else default_tick_s(sc.odr_hz)
+    tick_s = (args.tick_ms / 1e3) if args.tick_ms else default_tick_s(sc.odr_hz, share=0.25 if args.realtime else 0.5)
     if not args.quiet:
         print(f"midspan simulate: scenario {sc.name} ({sc.description}), {duration:g} s, seed {args.seed}, "
               f"{sc.part} at {sc.odr_hz:g} Hz, GNSS {sc.gnss_rate_hz:g} Hz"
