@@ -65,6 +65,8 @@ class Innovations:
             "gated_epochs": int((self.code == NODE_GATED).sum()),
             "rejected_epochs": int((self.code == NODE_REJECTED).sum()),
             "nis_mean": float(np.mean(nu * nu)) if len(nu) else None,
+            "max_abs_normalised_innovation": float(np.max(np.abs(nu))) if len(nu) else None,
+            "share_beyond_3_sigma": float(np.mean(np.abs(nu) > 3.0)) if len(nu) else None,
             "normalised_innovation_rms": float(np.sqrt(np.mean(nu * nu))) if len(nu) else None,
             "innovation_rms_m": float(np.sqrt(np.mean(self.y_m[used] ** 2))) if used.any() else None,
         }
