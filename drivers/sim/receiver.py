@@ -1,8 +1,10 @@
 """A simulated RTK receiver (u-blox ZED-F9P-like) writing real bytes into a pty.
 
-The bytes are generated with pyubx2 (NAV-PVT, NAV-HPPOSLLH, NAV-TIMEGPS,
-TIM-TP, NAV-EOE) and pynmeagps (GGA, GST, ZDA), so the real pyserial path and
-the real decoder read them. Heights come from the world's true motion plus
+The bytes are UBX (NAV-PVT, NAV-HPPOSLLH, NAV-TIMEGPS, TIM-TP, NAV-EOE),
+packed from pyubx2's message tables by :mod:`drivers.sim.ubx_frames`
+(byte-identical to ``pyubx2.UBXMessage.serialize``, a hundred times
+cheaper), and NMEA from pynmeagps (GGA, GST, ZDA), so the real pyserial path
+and the real decoder read them. Heights come from the world's true motion plus
 noise and a slow multipath term; fix types, outages and byte faults from the
 world's fault switches:
 
@@ -51,11 +53,15 @@ from pyubx2 import UBXMessage
 from drivers.gnss.decode import Framer, strip_gpsd_header
 
 from .pps_source import pulse_quant_error_ps
+from .ubx_frames import UbxFrame
 from .world import World
 
 NS_PER_S = 1_000_000_000
 WEEK_NS = 604_800 * NS_PER_S
 GPS_EPOCH = dt.datetime(1980, 1, 6)
+
+NAV_PVT, NAV_HPPOSLLH = UbxFrame("NAV-PVT"), UbxFrame("NAV-HPPOSLLH")
+NAV_TIMEGPS, TIM_TP, NAV_EOE = UbxFrame("NAV-TIMEGPS"), UbxFrame("TIM-TP"), UbxFrame("NAV-EOE")
 
 
 @dataclass
@@ -324,34 +330,32 @@ class SimReceiver:
         hmsl_int = int(np.floor(hmsl_mm))
         hmsl_hp = min(hmsl_mm - hmsl_int, 0.9)
         fixok = 1 if model.fix_type else 0
-        pvt = UBXMessage(
-            "NAV", "NAV-PVT", 0, iTOW=itow, year=utc.year, month=utc.month, day=utc.day,
+        out = [NAV_PVT(
+            iTOW=itow, year=utc.year, month=utc.month, day=utc.day,
             hour=utc.hour, min=utc.minute, second=utc.second, validDate=1, validTime=1,
             fullyResolved=1, tAcc=20, nano=utc.microsecond * 1000, fixType=model.fix_type,
             gnssFixOk=fixok, diffSoln=model.diff, carrSoln=model.carr_soln,
             numSV=self.num_sats if fixok else 0, lon=self.lon_deg, lat=self.lat_deg,
             height=int(round(h_mm)), hMSL=int(round(hmsl_mm)), hAcc=int(model.vacc_m * 700),
             vAcc=int(model.vacc_m * 1e3), pDOP=1.2,
-            lastCorrectionAge=self._corr_age_code(t_gps_ns, model))
-        hpllh = UBXMessage(
-            "NAV", "NAV-HPPOSLLH", 0, iTOW=itow, lon=self.lon_deg, lat=self.lat_deg,
+            lastCorrectionAge=self._corr_age_code(t_gps_ns, model)),
+            NAV_HPPOSLLH(
+            iTOW=itow, lon=self.lon_deg, lat=self.lat_deg,
             height=h_int, _HPheight=_scaled(hp, 0.1), hMSL=hmsl_int,
             _HPhMSL=_scaled(hmsl_hp, 0.1), hAcc=_scaled(model.vacc_m * 700, 0.1),
-            vAcc=_scaled(model.vacc_m * 1e3, 0.1))
-        out = [pvt.serialize(), hpllh.serialize()]
+            vAcc=_scaled(model.vacc_m * 1e3, 0.1))]
         whole_second = tow_ns % NS_PER_S == 0
         if whole_second:
-            out.append(UBXMessage("NAV", "NAV-TIMEGPS", 0, iTOW=itow, fTOW=0, week=week,
-                                  leapS=self.world.leap_s, towValid=1, weekValid=1,
-                                  leapSValid=1, tAcc=20).serialize())
+            out.append(NAV_TIMEGPS(iTOW=itow, fTOW=0, week=week, leapS=self.world.leap_s,
+                                   towValid=1, weekValid=1, leapSValid=1, tAcc=20))
             if self.timtp:
                 # TIM-TP is sent after a pulse and describes the *next* one.
                 nxt = t_gps_ns + NS_PER_S
                 nweek, ntow = divmod(nxt, WEEK_NS)
                 q_ps = pulse_quant_error_ps(self.world, nxt)  # the pulse source uses the same
-                out.append(UBXMessage("TIM", "TIM-TP", 0, towMS=ntow // 1_000_000, towSubMS=0,
-                                      qErr=q_ps, week=nweek, timeBase=0, utc=1).serialize())
-        out.append(UBXMessage("NAV", "NAV-EOE", 0, iTOW=itow).serialize())
+                out.append(TIM_TP(towMS=ntow // 1_000_000, towSubMS=0, qErr=q_ps, week=nweek,
+                                  timeBase=0, utc=1))
+        out.append(NAV_EOE(iTOW=itow))
         return out
 
     def _nmea_epoch(self, t_gps_ns: int, h: float, model: FixModel) -> list[bytes]:
