@@ -198,6 +198,12 @@ class SimRig:
     # -- driving the twins -------------------------------------------------------
     def advance(self, t_gps_ns: int) -> None:
         self.world.advance_to(t_gps_ns)
+        # rig-level fault: the receiver's serial port vanishes (USB unplugged) and comes back
+        if self.world.fault("gnss_unplug") is not None:
+            if self.receiver.plugged:
+                self.receiver.unplug()
+        elif not self.receiver.plugged:
+            self.receiver.plug()
         if self.capture is not None:
             data = self.capture.until(t_gps_ns)
             if data:
