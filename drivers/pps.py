@@ -123,6 +123,13 @@ class GpiodEdgeSource:
             try:
                 self._req = self._chip.request_lines({offset: settings}, consumer=consumer,
                                                      event_buffer_size=event_buffer_size)
+            except NotImplementedError as err:
+                # gpiod raises this (not OSError) for EOPNOTSUPP: a kernel built without
+                # CONFIG_HTE answers an HTE request so (seen on gpio-sim in tests/hil)
+                if event_clock == "hte":
+                    raise DriverError(f"GPIO line {offset} on {chip}: this kernel/SoC has no "
+                                      f"hardware timestamp engine; use event_clock=monotonic") from err
+                raise DriverError(f"GPIO line {offset} on {chip} cannot be requested: {err}") from err
             except OSError as err:
                 if err.errno == errno.EBUSY:
                     consumer_now = self._chip.get_line_info(offset).consumer

@@ -236,6 +236,47 @@ def check_gpio_sim_missed() -> dict:
                 "counters": vars(src.counters).copy()}
 
 
+def check_gpio_sim_clocks_and_edges() -> dict:
+    """The DRDY-style use: both edges with their types, realtime stamps, and
+    what the kernel does with pulls faster than its simulated interrupt."""
+    from drivers.pps import GpiodEdgeSource
+
+    out: dict = {}
+    with GpioSim() as sim:
+        with GpiodEdgeSource(sim.chip_path, "drdy", edge="both", consumer="midspan-drdy") as src, quiet_gc():
+            events = []
+            for up in (True, False) * 4:
+                sim.pull(1, up)
+                events += src.read_edges(timeout_s=0.5)
+            out["both"] = [{"rising": e.rising, "line_offset": e.line_offset, "line_seqno": e.line_seqno,
+                            "t_mono_ns": e.t_mono_ns} for e in events]
+        with GpiodEdgeSource(sim.chip_path, "pps", event_clock="realtime") as src:
+            t_before = time.time_ns()
+            sim.pull(0, True)
+            events = src.read_edges(timeout_s=0.5)
+            t_after = time.time_ns()
+            sim.pull(0, False)
+            out["realtime"] = {"t_before_ns": t_before, "t_after_ns": t_after,
+                               "t_edge_ns": [e.t_mono_ns for e in events]}
+        with GpiodEdgeSource(sim.chip_path, "pps") as src, quiet_gc():
+            # up-down-up-down with no pause: the second rising pull may come
+            # before the first has been serviced, and then they are one event
+            n_written = 0
+            for _ in range(20):
+                sim.pull(0, True)
+                sim.pull(0, False)
+                n_written += 1
+            got = []
+            while True:
+                batch = src.read_edges(timeout_s=0.2)
+                if not batch:
+                    break
+                got += batch
+            out["unpaced"] = {"written": n_written, "events": len(got), "missed": src.counters.missed}
+        out["hte"] = _err(lambda: GpiodEdgeSource(sim.chip_path, "pps", event_clock="hte").close())
+    return out
+
+
 def check_gpio_errors() -> dict:
     """The real driver's messages for a missing chip, a missing line and a busy line."""
     from drivers.pps import GpiodEdgeSource
@@ -430,7 +471,7 @@ def probe_bus_missing() -> dict | None:
     return _err(lambda: open_accelerometer("adxl355@0x1d", bus=7))
 
 
-CHECKS = (check_gpio_sim_pps, check_gpio_sim_missed, check_gpio_errors,
+CHECKS = (check_gpio_sim_pps, check_gpio_sim_missed, check_gpio_sim_clocks_and_edges, check_gpio_errors,
           check_adxl355_stub, check_adxl345_stub, check_accel_errors)
 
 

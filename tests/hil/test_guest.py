@@ -17,8 +17,13 @@ def test_vm_booted_the_debian_kernel_and_ran_every_check(hil_image, hil_run, hil
     assert hil_results["kernel"] == hil_image.kernel_version
     from tests.hil.guest import CHECKS
     assert set(hil_results["checks"]) == {f.__name__.removeprefix("check_") for f in CHECKS}
+    ms = hil_run.milestones
+    assert set(ms) == {"init", "guest command", "done"}, hil_run.console[-2000:]
+    assert ms["init"] < ms["guest command"] < ms["done"]
     print(f"\nHIL: kernel {hil_image.kernel_version}, prepare {hil_image.prepare_s:.1f} s "
-          f"({'cached' if hil_image.from_cache else 'fetched'}), VM wall {hil_run.wall_s:.1f} s, "
+          f"({'cached' if hil_image.from_cache else 'fetched'}), VM wall {hil_run.wall_s:.1f} s "
+          f"(kernel to /init {ms['init']:.1f} s, modules+mounts {ms['guest command'] - ms['init']:.1f} s, "
+          f"guest {ms['done'] - ms['guest command']:.1f} s), "
           f"in-VM imports {hil_results['import_s']:.1f} s, checks "
           + ", ".join(f"{k} {v['s']:.2f} s" for k, v in hil_results["checks"].items()))
 
@@ -73,6 +78,39 @@ def test_edges_dropped_by_the_kernel_are_counted_missed(check):
     assert check["later_seqnos"] == [9, 10, 11, 12]
     assert check["counters"]["missed"] == 6
     assert check["counters"]["edges"] == 6
+
+
+@pytest.mark.check("gpio_sim_clocks_and_edges")
+def test_both_edges_come_with_their_types_in_order(check):
+    both = check["both"]
+    assert [e["rising"] for e in both] == [True, False] * 4
+    assert [e["line_seqno"] for e in both] == list(range(1, 9))
+    assert all(e["line_offset"] == 1 for e in both)  # the "drdy" line, found by name
+    t = [e["t_mono_ns"] for e in both]
+    assert t == sorted(t) and len(set(t)) == len(t)
+
+
+@pytest.mark.check("gpio_sim_clocks_and_edges")
+def test_realtime_event_clock_stamps_on_the_realtime_clock(check):
+    rt = check["realtime"]
+    assert len(rt["t_edge_ns"]) == 1
+    assert rt["t_before_ns"] <= rt["t_edge_ns"][0] <= rt["t_after_ns"]
+
+
+@pytest.mark.check("gpio_sim_clocks_and_edges")
+def test_unpaced_pulls_never_make_more_events_than_pulses(check):
+    u = check["unpaced"]
+    # merging is the kernel's (a simulated interrupt not yet serviced); never invented edges
+    assert 1 <= u["events"] <= u["written"]
+    assert u["missed"] == 0  # a merge is not a kernel buffer overflow: no line_seqno gap
+    print(f"\nunpaced pull pairs: {u['events']} events from {u['written']} rising pulls")
+
+
+@pytest.mark.check("gpio_sim_clocks_and_edges")
+def test_hte_clock_on_a_chip_without_one_is_the_drivers_clear_error(check):
+    e = check["hte"]
+    assert e is not None and "DriverError" in e["bases"], e
+    assert "hardware timestamp engine" in e["message"] and "event_clock=monotonic" in e["message"]
 
 
 @pytest.mark.check("gpio_errors")

@@ -87,6 +87,9 @@ class VmRun:
     wall_s: float  # QEMU start to exit
     console: str  # the serial console
     share: Path  # the writable share: the guest's results are here
+    # Guest uptime (s since the kernel started) at the init's milestones:
+    # "init" (/init runs), "guest command" (modules and mounts done), "done".
+    milestones: dict[str, float]
 
 
 # ---------------------------------------------------------------- private apt
@@ -130,7 +133,11 @@ def _apt_env(root: Path) -> dict[str, str]:
 
 
 def _run(cmd: list[str], env=None, cwd=None, timeout=300) -> subprocess.CompletedProcess:
-    return subprocess.run(cmd, env=env, cwd=cwd, capture_output=True, text=True, timeout=timeout)
+    try:
+        return subprocess.run(cmd, env=env, cwd=cwd, capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        raise HilUnavailable(f"{' '.join(cmd[:3])} did not finish in {timeout} s (a slow or "
+                             f"unreachable Debian mirror?)") from None
 
 
 def _depends_closure(env: dict[str, str], root_pkg: str) -> list[str]:
@@ -167,19 +174,19 @@ def _fetch_kernel(work: Path) -> tuple[str, Path]:
     if not Path(KEYRING).exists():
         raise HilUnavailable(f"{KEYRING} is missing (package debian-archive-keyring)")
     env = _apt_env(work / "apt")
-    r = _run(["apt-get", "update", "-q"], env=env, timeout=180)
+    r = _run(["apt-get", "update", "-q"], env=env, timeout=60)
     if r.returncode != 0 or re.search(r"^(W|E): Failed to fetch", r.stdout + r.stderr, re.M):
         raise HilUnavailable(f"apt-get update of {MIRROR} {SUITE} failed (no network to the Debian "
                              f"mirror?): {(r.stderr or r.stdout).strip()[-300:]}")
     pkgs = _depends_closure(env, META_PACKAGE)
     debs = work / "debs"
     debs.mkdir(exist_ok=True)
-    r = _run(["apt-get", "download", "-q", *pkgs], env=env, cwd=debs, timeout=600)
+    r = _run(["apt-get", "download", "-q", *pkgs], env=env, cwd=debs, timeout=180)
     if r.returncode != 0:
         raise HilUnavailable(f"apt-get download {' '.join(pkgs)} failed: {r.stderr.strip()[-300:]}")
     unpacked = work / "root"
     for deb in sorted(debs.glob("*.deb")):
-        r = _run(["dpkg-deb", "-x", str(deb), str(unpacked)], timeout=300)
+        r = _run(["dpkg-deb", "-x", str(deb), str(unpacked)], timeout=120)
         if r.returncode != 0:
             raise HilUnavailable(f"dpkg-deb -x {deb.name} failed: {r.stderr.strip()[-300:]}")
     dirs = [p for base in ("usr/lib/modules", "lib/modules") for p in (unpacked / base).glob("*")
@@ -432,4 +439,6 @@ def run_vm(image: VmImage, guest_script: str, share: Path, *, timeout_s: float =
     rc_file = share / "guest.rc"
     guest_rc = int(rc_file.read_text().strip()) if rc_file.exists() and rc_file.read_text().strip() else None
     console = p.stdout.decode(errors="replace") + p.stderr.decode(errors="replace")
-    return VmRun(p.returncode, guest_rc, wall, console, share)
+    milestones = {m.group(1): float(m.group(2))
+                  for m in re.finditer(r"midspan-hil: (init|guest command|done) at ([\d.]+) s", console)}
+    return VmRun(p.returncode, guest_rc, wall, console, share, milestones)
