@@ -497,6 +497,9 @@ class _RtuServer(ModbusSerialServer):
         return _Handler(self, self.export, serial=True)
 
 
+_TCP_RECV_BUFFER_BYTES = 256 * 1024 + 260  # asyncio's largest recv() + one Modbus/TCP ADU
+
+
 class _Handler(ServerRequestHandler):
     """One connection (TCP) or the serial line (RTU), with the checks described in the module docstring."""
 
@@ -504,6 +507,14 @@ class _Handler(ServerRequestHandler):
         super().__init__(owner, owner.trace_packet, owner.trace_pdu, owner.trace_connect)
         self.export = export
         self.serial = serial
+        if not serial:
+            # pymodbus empties its receive buffer, silently, when it holds more
+            # than one frame's size (264 bytes) before callback_data runs: a
+            # client pipelining more than that in one segment lost every request
+            # in it, and bytes left of a cut frame were read as an MBAP header.
+            # callback_data consumes every complete frame, so the buffer holds
+            # at most one read (asyncio recv()s up to 256 KiB) and a partial ADU.
+            self.max_buffer_size = _TCP_RECV_BUFFER_BYTES
 
     def connection_made(self, transport) -> None:
         if not self.serial:
