@@ -529,6 +529,15 @@ class _Handler(ServerRequestHandler):
                 return
         super().connection_made(transport)
 
+    def send(self, data: bytes, addr: tuple | None = None) -> None:
+        # pymodbus' send() empties the receive buffer (a client's lockstep of
+        # request and response); a server answering pipelined requests may
+        # hold the first bytes of the next one there, and dropping them made
+        # the rest of that frame be read as an MBAP header. Keep them.
+        pending = self.recv_buffer
+        super().send(data, addr)
+        self.recv_buffer = pending
+
     def _exception(self, pdu: bytes, code: int, unit: int, tid: int = 0) -> None:
         self.export.stats.exceptions[int(code)] += 1
         body = bytes(((pdu[0] if pdu else 0) | 0x80, int(code)))

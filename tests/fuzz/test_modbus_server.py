@@ -102,3 +102,19 @@ def test_regression_more_than_264_bytes_pipelined_in_one_segment(server):
     # empties a receive buffer holding more than 264 bytes before the handler
     # sees it, so 30 read requests sent at once (360 bytes) got no answer.
     server.check([R4] * 30, [], b"")
+
+
+def test_regression_a_request_half_received_when_the_answer_goes_out(server):
+    # Found by the same test: a read request and the first 18 bytes of a write;
+    # answering the read emptied pymodbus' receive buffer, the rest of the
+    # write (zeros) was then taken for an MBAP header and the connection closed.
+    pdu = struct.pack(">BHHB", 16, 0, 121, 242) + bytes(242)
+    write = struct.pack(">HHHB", 2, 0, len(pdu) + 1, 1) + pdu
+    read = struct.pack(">HHHB", 1, 0, 6, 1) + R4[1]
+    with server.connect() as s:
+        s.sendall(read + write[:18])
+        assert server.answer(s)[0] == 1
+        s.sendall(write[18:])
+        tid, _unit, resp = server.answer(s)
+        assert tid == 2 and resp == bytes((0x90, 2))  # 121 registers from 0 run past the holding map
+    server.still_answers()
