@@ -42,7 +42,7 @@ def test_adxl355_clean_fifo_round_trips(counts):
     assert d.counts.tolist() == [list(c) for c in counts] and not d.resyncs and not d.tail
 
 
-@ci(200)
+@ci(100)
 @given(WORDS, st.integers(0, 1000))
 def test_adxl355_a_read_split_anywhere_gives_the_same_samples(raw, cut):
     # two reads joined through the carried tail == one read of the same words

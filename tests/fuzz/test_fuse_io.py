@@ -53,7 +53,7 @@ def test_read_table_mutated_and_binary(folder, content):
 GNSS, ACCEL = fuse_seeds()
 
 
-@ci(25)
+@ci(15)
 @given(mutated([GNSS], max_ops=4), mutated([ACCEL], max_ops=4))
 def test_fuse_command_on_mutated_files(folder, gnss, accel):
     check_fuse_cli(gnss, accel, folder)

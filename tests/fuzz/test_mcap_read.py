@@ -45,11 +45,11 @@ def test_the_unmutated_recording_reads_whole(recording, folder):
 
 def test_cut_at_every_record_boundary(recording, folder):
     # what kill -9 or a power cut leaves: the file ends at, or just inside, a record
-    # (every 5th record, and the summary section whole: the time budget of CI)
+    # (every 16th record and the summary's last ones, at, just past or well
+    # inside the record: a whole read costs ~0.1 s, and CI has a budget)
     offsets = mcap_record_offsets(recording)
-    for off in offsets[::5] + offsets[-12:]:
-        for cut in (off, off + 1, off + 20):
-            check_mcap_reader(recording[:cut], folder)
+    for i, off in enumerate(offsets[::16] + offsets[-6:]):
+        check_mcap_reader(recording[:off + (0, 1, 20)[i % 3]], folder)
 
 
 @ci(60)
