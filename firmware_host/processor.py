@@ -414,9 +414,11 @@ class Processor:
     def _timesync_state(self, now: int) -> None:
         st = self.clock.status(self.now_mono_ns)
         sc = self.sample_clock.status()
-        self._device("pps", "ok" if st.state is ClockState.LOCKED else
+        self._device("timesync", "ok" if st.state is ClockState.LOCKED else
                      "degraded" if st.state in (ClockState.HOLDOVER, ClockState.LOCKING) else "failed",
-                     "" if st.state is ClockState.LOCKED else f"PPS {st.state.value}")
+                     "" if st.state is ClockState.LOCKED else f"PPS {st.state.value}",
+                     clock_state=st.state.value, sigma_ns=st.sigma_ns, sample_sigma_ns=sc.sigma_ns,
+                     phase_source=sc.phase_source.value, gap_samples=sc.gap_samples)
         if self.rec is not None:
             try:
                 g = self.clock.to_gps_ns(self.now_mono_ns)

@@ -112,9 +112,11 @@ def test_sigterm_closes_the_files_within_five_seconds(tmp_path):
     env = dict(os.environ, PYTHONPATH=ROOT)
     out = tmp_path / "rt"
     p = subprocess.Popen([sys.executable, "-m", "firmware_host", "simulate", "--realtime", "--duration", "120",
-                          "--no-modbus", "--quiet", "--out", str(out)], env=env,
+                          "--no-modbus", "--out", str(out)], env=env,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    time.sleep(8)
+    # the first line comes once everything is open and running (start-up may be slow on a busy box)
+    assert p.stdout.readline().startswith(b"midspan simulate:")
+    time.sleep(4)
     t0 = time.monotonic()
     p.send_signal(signal.SIGTERM)
     p.wait(timeout=10)
