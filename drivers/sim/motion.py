@@ -88,19 +88,34 @@ class DampedMode:
         for start_s, amp_m in self.events:
             tau = t - start_s
             on = tau >= 0.0
-            tau = np.where(on, tau, 0.0)
+            # The twins ask for short chunks, almost always wholly before or
+            # wholly after an event: skip the masking then (same numbers).
+            all_on = bool(on.all()) if np.ndim(on) else bool(on)
+            if not all_on and not on.any():
+                out = out + 0.0  # what adding the masked-out term gives (-0.0 becomes 0.0)
+                continue
+            if not all_on:
+                tau = np.where(on, tau, 0.0)
             env = np.exp(-sig * tau)
             s, c = np.sin(wd * tau), np.cos(wd * tau)
             # free decay u = e^{-sig tau} sin(wd tau) and its derivatives
             u = env * s
-            u1 = env * (wd * c - sig * s)
-            u2 = env * ((sig * sig - wd * wd) * s - 2.0 * sig * wd * c)
             # shaped by g = 1 - e^{-tau/ramp}: position and velocity are continuous
             # at the start, the acceleration steps (a real excitation, sampled)
             e = np.exp(-tau / self.ramp_s)
-            g, g1, g2 = 1.0 - e, e / self.ramp_s, -e / self.ramp_s ** 2
-            term = [g * u, g1 * u + g * u1, g2 * u + 2.0 * g1 * u1 + g * u2][order]
-            out = out + np.where(on, amp_m * term, 0.0)
+            g = 1.0 - e
+            if order == 0:
+                term = g * u
+            else:
+                g1 = e / self.ramp_s
+                u1 = env * (wd * c - sig * s)
+                if order == 1:
+                    term = g1 * u + g * u1
+                else:
+                    g2 = -e / self.ramp_s ** 2
+                    u2 = env * ((sig * sig - wd * wd) * s - 2.0 * sig * wd * c)
+                    term = g2 * u + 2.0 * g1 * u1 + g * u2
+            out = out + (amp_m * term if all_on else np.where(on, amp_m * term, 0.0))
         return out
 
     def height_m(self, t_s):
