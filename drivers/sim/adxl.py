@@ -211,18 +211,37 @@ class SimAccel:
         k_hi = self._k_last(run, min(t_gps_ns, run.end_gps_ns))
         if k_hi <= run.k_done:
             return
-        times = self._run_times(run, run.k_done + 1, k_hi)
+        k_lo = run.k_done + 1
+        times = self._run_times(run, k_lo, k_hi)
         run.k_done = k_hi
-        times = times[self._stuck_mask(times)]
+        keep = self._stuck_mask(times)
+        times = times[keep]
         if len(times) == 0:
             return
-        true = self.world.specific_force_mps2(self.world.t_s(times))
+        true = self._true_force(run, k_lo, k_hi)[keep]
         self._step_errors(int(times[-1]))
         p = self.profile
         noise = p.noise_sigma_mps2(self.actual_odr_hz) * self.rng.standard_normal((len(times), 3))
         measured = (1.0 + self._scale) * true + self._bias + noise
         self.samples_generated += len(times)
         self._push_samples(times, measured, true)
+
+    # The true force is computed ahead, for this much of the run at a time: the
+    # bus brings the twin up to date at every transaction, a few samples each,
+    # and the motion's cost is per call, not per sample. The world's functions
+    # are elementwise, so the numbers are those of a chunk-by-chunk evaluation.
+    truth_block_s = 0.25
+
+    def _true_force(self, run: _Run, k_lo: int, k_hi: int) -> np.ndarray:
+        """The world's specific force at samples k_lo..k_hi of ``run``, (n, 3)."""
+        w = self.world
+        c = getattr(self, "_tf_cache", None)
+        if (c is None or c[0] is not run or c[1] is not w.motion or c[2] != (w.tilt_rad, w.gravity_mps2)
+                or k_lo < c[3] or k_hi >= c[3] + len(c[4])):
+            n = max(k_hi - k_lo + 1, int(self.truth_block_s * 1e9 / run.period_ns))
+            force = w.specific_force_mps2(w.t_s(self._run_times(run, k_lo, k_lo + n - 1)))
+            c = self._tf_cache = (run, w.motion, (w.tilt_rad, w.gravity_mps2), k_lo, force)
+        return c[4][k_lo - c[3]:k_hi - c[3] + 1]
 
     def _step_errors(self, t_gps_ns: int) -> None:
         """Gauss-Markov bias and scale, stepped once per chunk: they drift over
