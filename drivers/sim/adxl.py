@@ -450,6 +450,8 @@ class SimADXL355(SimAccel):
             self._start_run(t)
 
     def i2c_read(self, n: int) -> bytes:
+        if self._pointer == 0x11:
+            return self._read_fifo_data(n)
         out = bytearray()
         fifo_byte = 0
         entry = b""
@@ -470,6 +472,22 @@ class SimADXL355(SimAccel):
             out.append(self._read_reg(p))
             self._pointer = (p + 1) & 0x3F
         return bytes(out)
+
+    _EMPTY_ENTRY = bytes((0, 0, rm.ADXL355_FIFO_EMPTY))
+
+    def _read_fifo_data(self, n: int) -> bytes:
+        """A read starting at FIFO_DATA: the pointer stays, each 3 bytes pop one
+        entry (an empty FIFO reads the empty indicator); the byte loop of
+        ``i2c_read`` in one go, for the driver's bulk FIFO reads."""
+        m = (n + 2) // 3
+        fifo = self.fifo
+        take = min(m, len(fifo))
+        items = [fifo.popleft() for _ in range(take)]
+        self._txn_popped.extend(items)
+        data = b"".join([it[0] for it in items])
+        if take < m:
+            data += self._EMPTY_ENTRY * (m - take)
+        return data[:n]
 
     def _read_reg(self, addr: int) -> int:
         if addr == 0x04:

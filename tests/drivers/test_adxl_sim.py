@@ -321,3 +321,20 @@ def test_adxl355_axis_stagger_leaves_the_newest_set_half_written():
     assert rd(bus, A355, 0x05, 1)[0] == 2
     world.advance_to(first + 240_000)  # Z written; the next X comes at +250 us
     assert rd(bus, A355, 0x05, 1)[0] == 3
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 8, 9, 10, 32, 300])
+def test_adxl355_fifo_read_in_one_go_equals_the_byte_path(n):
+    """A read starting at FIFO_DATA (the bulk path) gives the bytes a read
+    starting one register earlier gives after its first byte (the byte path):
+    partial entries popped, the empty indicator once the FIFO runs dry."""
+    got = []
+    for start in (0x11, 0x10):
+        world = World(seed=5)
+        bus = SimI2CBus(world, latency=NoLatency())
+        twin = bus.attach(SimADXL355(world, odr_error=0.01))
+        bus.write_byte_data(A355, 0x2D, 0x00)
+        wait(world, bus, 20 * MS)  # the FIFO fills (32 sets): more than a short read takes
+        data = rd(bus, A355, start, n + (start == 0x10))
+        got.append((data[start == 0x10:], rd(bus, A355, 0x05, 1), twin.take_delivered().t_gps_ns.tolist()))
+    assert got[0] == got[1]
