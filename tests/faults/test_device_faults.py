@@ -170,16 +170,19 @@ def test_float_fixes_for_10_minutes(tmp_path):
 # ------------------------------------------------------------ PPS
 
 def test_pps_lost(tmp_path):
-    # 10 minutes is benchmarks/fault_campaign.py; 3 minutes here keeps CI in budget
-    c = run(tmp_path, *LOW_RATE, "--fault", "pps_loss:10:190", duration_s=220)
-    _held(c, c.lossless(), c.fault_reported("pps", 10, 190, states=("degraded",), reason="holdover",
-                                            settle_s=5))
-    ts = [m.data for m in c.messages("/timesync/state")]
+    # 10 minutes is benchmarks/fault_campaign.py; 2 minutes here keeps CI in budget
+    c = run(tmp_path, *LOW_RATE, "--fault", "pps_loss:10:130", duration_s=155)
+    _held(c, c.lossless(),
+          c.fault_reported("pps", 10, 130, states=("degraded",), reason="no edge", settle_s=5),
+          c.fault_reported("timesync", 10, 130, states=("degraded",), reason="holdover", settle_s=5))
     from drivers.sim.world import DEFAULT_T0_GPS_NS
-    held = [d for d in ts if 15 < (d["t_gps_ns"] - DEFAULT_T0_GPS_NS) / 1e9 < 190]
+    ts = [m.data for m in c.messages("/timesync/state")]
+    held = [d for d in ts if 15 < (d["t_gps_ns"] - DEFAULT_T0_GPS_NS) / 1e9 < 130]
     assert held and all(d["state"] == "holdover" for d in held)
-    # holdover on the receiver's epochs keeps the sample times within 100 us
-    assert c.summary["sample_time_error_us"]["max"] < 100
+    # the clock says it is less sure as holdover goes on
+    assert held[-1]["sigma_ns"] > 3 * held[0]["sigma_ns"]
+    # holdover on the receiver's epochs: within 1 ms, the bound of docs/timesync.md
+    assert c.summary["sample_time_error_us"]["max"] < 1000
     assert c.summary["pps_state"] == "locked"
 
 
@@ -196,9 +199,12 @@ def test_glitching_pps_line(tmp_path):
     assert c.summary["sample_time_error_us"]["max"] < 100
 
 
-@pytest.mark.xfail(strict=True, reason="bug: /health 'pps' is written both by the PPS line's device "
-                   "(appliance.supervise) and by the time sync (processor._timesync_state), which "
-                   "replaces it; refused edges are counted nowhere in /health")
+@pytest.mark.xfail(strict=True, reason="gap: the time sync refuses the spurious edges (recorded in /pps "
+                   "with accepted=false) but /health neither degrades nor counts refused edges")
 def test_glitching_pps_line_is_reported_in_health(tmp_path):
     c = run(tmp_path, "--fault", "pps_glitch:10:30", duration_s=40)
-    _held(c, c.fault_reported("pps", 10, 30, states=("degraded",), settle_s=5))
+    degraded = [p for p in c.health if 10 <= p.t_s < 35
+                and any(p.dev(d)[0] != "ok" for d in ("pps", "timesync"))]
+    counted = [k for p in c.health for d in ("pps", "timesync") for k in (p.devices.get(d) or {})
+               if "reject" in k or "refus" in k]
+    assert degraded or counted
