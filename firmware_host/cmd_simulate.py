@@ -253,6 +253,8 @@ def summarize(proc: Processor, rig: SimRig, duration: float, wall_s: float, cpu_
         "scale": (proc.last_row or {}).get("scale"),
         "wall_s": wall_s, "cpu_s": cpu_s,
         "realtime_factor": duration / wall_s if wall_s > 0 else None,
+        # on one core, whatever else the machine is doing: data seconds per CPU second
+        "realtime_factor_cpu": duration / cpu_s if cpu_s > 0 else None,
         "recordings": files,
         "recorder": {"messages": dict(rec.stats.messages), "payload_bytes": dict(rec.stats.payload_bytes),
                      "dropped": dict(rec.stats.dropped), "file_bytes": rec.stats.file_bytes},
@@ -269,7 +271,8 @@ def print_summary(s: dict, rec) -> None:
           f"truth: {', '.join(f'{f:.3f}' for f in s['truth_modes_hz'])}")
     print(f"  samples read {s['samples_read']}, fused {s['samples_fused']}, dropped {s['dropped_samples']}; "
           f"GNSS fixes {s['gnss_fixes']}; PPS {s['pps_state']}")
-    print(f"  {s['duration_s']:g} s simulated in {s['wall_s']:.1f} s ({s['realtime_factor']:.0f}x real time)")
+    print(f"  {s['duration_s']:g} s simulated in {s['wall_s']:.1f} s ({s['realtime_factor']:.0f}x real time; "
+          f"{s['realtime_factor_cpu']:.0f}x per CPU second)")
     files = s["recordings"]
     if files:
         print(f"  recordings: {', '.join(files)}")

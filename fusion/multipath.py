@@ -10,6 +10,7 @@ does not depend on the chunking (its phase lag is that of the causal filter).
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 from scipy import signal
 
 from .errors import FusionError
@@ -36,12 +37,32 @@ def split_long_period(x: np.ndarray, fs_hz: float, cutoff_hz: float = 0.2) -> tu
     return long, x - long
 
 
+@njit(cache=True)
+def _sosfilt(sos, x, zi):
+    """Second-order sections, transposed direct form II (as scipy's sosfilt), state in place.
+
+    Live blocks are a few samples long; scipy's per-call overhead would cost
+    more than the filtering itself.
+    """
+    y = np.empty_like(x)
+    for n in range(x.shape[0]):
+        v = x[n]
+        for k in range(sos.shape[0]):
+            b0, b1, b2, a1, a2 = sos[k, 0], sos[k, 1], sos[k, 2], sos[k, 4], sos[k, 5]
+            out = b0 * v + zi[k, 0]
+            zi[k, 0] = b1 * v - a1 * out + zi[k, 1]
+            zi[k, 1] = b2 * v - a2 * out
+            v = out
+        y[n] = v
+    return y
+
+
 class CausalSplitter:
     """Causal version for the live stream. Not thread-safe."""
 
     def __init__(self, fs_hz: float, cutoff_hz: float = 0.2):
-        self.sos = design(cutoff_hz, fs_hz)
-        self._zi = None
+        self.sos = np.ascontiguousarray(design(cutoff_hz, fs_hz))
+        self._zi: np.ndarray | None = None
         self._x0 = 0.0
 
     def push(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -51,7 +72,6 @@ class CausalSplitter:
         if self._zi is None:
             # start at rest on the first value, so the datum does not ring
             self._x0 = float(x[0])
-            self._zi = signal.sosfilt_zi(self.sos) * 0.0
-        long, self._zi = signal.sosfilt(self.sos, x - self._x0, zi=self._zi)
-        long = long + self._x0
+            self._zi = np.zeros((self.sos.shape[0], 2))
+        long = _sosfilt(self.sos, np.ascontiguousarray(x - self._x0), self._zi) + self._x0
         return long, x - long

@@ -18,7 +18,7 @@ from .batch import innovations_of, prepare
 from .config import FusionConfig
 from .errors import FusionError
 from .model import N_STATES
-from .nodes import Nodes, StreamStats, build_nodes
+from .nodes import Nodes, StreamStats, build_nodes, gap_variance
 from .passes import ForwardFilter, NodeStore, smooth_span
 from .series import FusedSeries, Innovations
 
@@ -111,14 +111,22 @@ class OnlineFuser:
     def _advance(self, t: np.ndarray, raw: np.ndarray):
         if len(t) == 0:
             return FusedSeries.concat([]), FusedSeries.concat([])
-        take = self._g_t <= t[-1]
-        tg, hg, vg = self._g_t[take], self._g_h[take], self._g_var[take]
-        self._g_t, self._g_h, self._g_var = self._g_t[~take], self._g_h[~take], self._g_var[~take]
-        ta = np.concatenate([[self._last_a_t], t])
-        ra = np.concatenate([[self._last_a_raw], raw])
-        nodes, _ = build_nodes(ta, ra, tg, hg, vg, self.stats, self.cfg.gap_factor)
-        # node 0 is the previous sample, already processed
-        nodes = Nodes(*(getattr(nodes, f)[1:] for f in ("t", "kind", "val", "raw", "r", "qa")))
+        if len(self._g_t) == 0 or self._g_t[0] > t[-1]:
+            # no GNSS epoch in this chunk: the nodes are the samples themselves
+            # (what build_nodes gives without epochs, without its merge)
+            dt = np.diff(t, prepend=self._last_a_t)
+            z = np.zeros(len(t))
+            nodes = Nodes(t, np.zeros(len(t), np.int8), z, raw, z,
+                          gap_variance(dt, self.stats, self.cfg.gap_factor))
+        else:
+            take = self._g_t <= t[-1]
+            tg, hg, vg = self._g_t[take], self._g_h[take], self._g_var[take]
+            self._g_t, self._g_h, self._g_var = self._g_t[~take], self._g_h[~take], self._g_var[~take]
+            ta = np.concatenate([[self._last_a_t], t])
+            ra = np.concatenate([[self._last_a_raw], raw])
+            nodes, _ = build_nodes(ta, ra, tg, hg, vg, self.stats, self.cfg.gap_factor)
+            # node 0 is the previous sample, already processed
+            nodes = Nodes(nodes.t[1:], nodes.kind[1:], nodes.val[1:], nodes.raw[1:], nodes.r[1:], nodes.qa[1:])
         self._last_a_t = float(t[-1])
         self._last_a_raw = float(raw[-1])
         return self._advance_nodes(nodes)

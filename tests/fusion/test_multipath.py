@@ -34,3 +34,14 @@ def test_causal_splitter_does_not_depend_on_chunking():
 def test_bad_cutoff_is_refused():
     with pytest.raises(FusionError, match="cutoff"):
         split_long_period(np.zeros(100), 1.0, 0.6)
+
+
+def test_causal_splitter_equals_scipy_sosfilt():
+    from scipy import signal
+
+    rng = np.random.default_rng(3)
+    x = 5.0 + np.cumsum(rng.standard_normal(3000)) * 1e-3
+    sp = CausalSplitter(FS)
+    long, _ = sp.push(x)
+    ref = signal.sosfilt(sp.sos, x - x[0]) + x[0]
+    np.testing.assert_allclose(long, ref, rtol=0, atol=1e-12)
