@@ -10,7 +10,7 @@ import json
 import os
 import shlex
 import sys
-import time
+import sysconfig
 from pathlib import Path
 
 import pytest
@@ -18,19 +18,22 @@ import pytest
 from . import vm
 
 REPO = Path(__file__).resolve().parents[2]
-VM_TIMEOUT_S = float(os.environ.get("MIDSPAN_HIL_TIMEOUT_S", "100"))
+VM_TIMEOUT_S = float(os.environ.get("MIDSPAN_HIL_TIMEOUT_S", "120"))
 
 
 def guest_script(results: str = "/tmp/hil/results.json") -> str:
     """The guest's /bin/sh script: the project's own Python and venv, over the 9p root."""
     py = shlex.quote(sys.executable)
+    # -S: no site.py, so no .pth files and no editable-install finder (1-3 s
+    # under TCG); the venv's site-packages and the repo go on the path instead.
+    paths = [str(REPO), sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]]
     return "\n".join([
         "set -u",
         f"cd {shlex.quote(str(REPO))}",
         # The host's root is read-only in the VM: no bytecode, HOME in the tmpfs.
         "export PYTHONDONTWRITEBYTECODE=1 HOME=/tmp LC_ALL=C.UTF-8",
-        f"export PYTHONPATH={shlex.quote(str(REPO))}",
-        f"exec {py} -m tests.hil.guest {results}",
+        f"export PYTHONPATH={shlex.quote(':'.join(dict.fromkeys(paths)))}",
+        f"exec {py} -S -m tests.hil.guest {results}",
         "",
     ])
 
@@ -58,9 +61,10 @@ def hil_results(hil_run):
     out = hil_run.share / "results.json"
     if not out.exists():
         log = hil_run.share / "guest.log"
-        pytest.fail(f"the HIL VM gave no results (qemu rc {hil_run.returncode}"
-                    f"{', killed by timeout' if hil_run.returncode == 124 else ''}, guest rc "
-                    f"{hil_run.guest_rc}, {hil_run.wall_s:.1f} s)\n--- console ---\n"
+        why = (f"no boot of {hil_run.boots} reached /init" if not hil_run.reached_init else
+               "killed by timeout" if hil_run.returncode == 124 else f"guest rc {hil_run.guest_rc}")
+        pytest.fail(f"the HIL VM gave no results ({why}; qemu rc {hil_run.returncode}, "
+                    f"{hil_run.wall_s:.1f} s)\n--- console ---\n"
                     f"{hil_run.console[-3000:]}\n--- guest.log ---\n"
                     f"{log.read_text()[-3000:] if log.exists() else '(none)'}")
     return json.loads(out.read_text())

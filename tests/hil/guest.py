@@ -101,13 +101,14 @@ def quiet_gc():
 
 
 def _sleep_until(t_ns: int) -> None:
-    """Sleep, then spin the last 2 ms: a pulse's pacing is the writer's jitter."""
+    """Sleep, then spin the last 5 ms (sleeps under TCG wake late by milliseconds):
+    a pulse's pacing is the writer's jitter."""
     while True:
         left = t_ns - time.monotonic_ns()
         if left <= 0:
             return
-        if left > 2_000_000:
-            time.sleep((left - 2_000_000) / 1e9)
+        if left > 5_000_000:
+            time.sleep((left - 5_000_000) / 1e9)
 
 
 def warm_clock_code() -> None:
@@ -135,21 +136,27 @@ def check_gpio_sim_pps() -> dict:
     a receiver's epoch messages would, 80 ms (dilated) after each pulse.
 
     A pulse the writer cannot start within ``late_ns`` of its deadline (the
-    vCPU was descheduled: the host is shared) is not written at all - it
-    becomes one more missed pulse, which the clock must count - because a
-    pulse written late is a PPS in the wrong place, not a test of the path.
+    vCPU was descheduled: the host is shared) is not written at all, and an
+    edge the kernel stamped more than ``late_ns`` after its deadline (the
+    write itself was held up) is checked as an edge but not given to the
+    clock: a pulse in the wrong place is the generator's failure, not a PPS.
+    Either becomes one more missed pulse, which the clock must count.
     """
     from drivers.pps import GpiodEdgeSource
     from timesync.clock import PpsClock
 
-    k = 10
+    # k = 5 (a pulse every 200 ms): the writer's pacing jitter (~0.1 ms of VM
+    # time) times k must stay below the 1 ms the clock trusts receiver
+    # messages to, or it rightly prefers them to the PPS.
+    k = 5
     period_ns = 1_000_000_000 // k
-    n_pulses, skip = 14, 8
+    # Pulse until 10 have gone to the clock on time (or 30 were due: 6 s).
+    want_fed, max_pulses, skip = 10, 30, 8
     # Real-time tolerances for the writer's pacing under TCG: sleep wake-up
     # and vCPU scheduling put the pull writes ~0.1-2 ms off their deadline.
-    clock = PpsClock(pps_sigma_ns=k * 300_000, min_gate_ns=k * 3_000_000,
+    clock = PpsClock(pps_sigma_ns=k * 100_000, min_gate_ns=k * 3_000_000,
                      startup_gate_ns=k * 6_000_000, max_holdover_sigma_ns=k * 1_000_000)
-    late_ns = 1_000_000
+    late_ns = 2_000_000
     rows, states, late = [], [], []
     with GpioSim() as sim, GpiodEdgeSource(sim.chip_path, "pps", event_clock="monotonic",
                                            edge="rising") as src, quiet_gc():
@@ -161,14 +168,17 @@ def check_gpio_sim_pps() -> dict:
         warm_clock_code()
         t0 = time.monotonic_ns() + 50_000_000
         dil = lambda t: t0 + (t - t0) * k  # noqa: E731
-        for i in range(n_pulses):
+        i = 0
+        while sum(r["fed"] for r in rows) < want_fed and i < max_pulses:
             deadline = t0 + i * period_ns
             _sleep_until(deadline)
             if i == skip:
+                i += 1
                 continue
             t_before = time.monotonic_ns()
             if t_before - deadline > late_ns:
-                late.append({"pulse": i, "late_ns": t_before - deadline})
+                late.append({"pulse": i, "late_ns": t_before - deadline, "written": False})
+                i += 1
                 continue
             sim.pull(0, True)
             t_after = time.monotonic_ns()
@@ -176,19 +186,25 @@ def check_gpio_sim_pps() -> dict:
             t_read = time.monotonic_ns()
             sim.pull(0, False)
             for e in edges:
-                accepted = clock.add_edge(dil(e.t_mono_ns))
+                row = {"pulse": i, "deadline_ns": deadline, "t_before_ns": t_before,
+                       "t_after_ns": t_after, "t_read_ns": t_read, "t_edge_ns": e.t_mono_ns,
+                       "line_seqno": e.line_seqno, "line_offset": e.line_offset,
+                       "rising": e.rising, "fed": e.t_mono_ns - deadline <= late_ns, "accepted": None}
+                rows.append(row)
+                if not row["fed"]:  # stamped late: the write itself was held up
+                    late.append({"pulse": i, "late_ns": e.t_mono_ns - deadline, "written": True})
+                    continue
+                row["accepted"] = clock.add_edge(dil(e.t_mono_ns))
                 # a receiver's epoch message, read 50-110 ms (dilated) after its pulse
                 read_dil = dil(e.t_mono_ns) + 50_000_000 + (i * 37_000_000) % 60_000_000
                 clock.add_epoch(read_dil, (G0_S + i) * 1_000_000_000, source="NAV-PVT")
-                st = clock.status(read_dil)
-                states.append(st.state.value)
-                rows.append({"pulse": i, "deadline_ns": deadline, "t_before_ns": t_before,
-                             "t_after_ns": t_after, "t_read_ns": t_read, "t_edge_ns": e.t_mono_ns,
-                             "line_seqno": e.line_seqno, "line_offset": e.line_offset,
-                             "rising": e.rising, "accepted": accepted})
-        last = rows[-1]["t_edge_ns"]
+                states.append(clock.status(read_dil).state.value)
+            i += 1
+        n_pulses = i
+        fed = [r for r in rows if r["fed"]]
+        last = fed[-1]["t_edge_ns"]
         residual_ns = []
-        for r in rows:
+        for r in fed:
             g = clock.to_gps_ns(dil(r["t_edge_ns"]))
             residual_ns.append(g.t_gps_ns - (G0_S + r["pulse"]) * 1_000_000_000)
         st = clock.status(dil(last) + 100_000_000)
@@ -478,7 +494,8 @@ CHECKS = (check_gpio_sim_pps, check_gpio_sim_missed, check_gpio_sim_clocks_and_e
 def main(argv: list[str]) -> int:
     out_path = Path(argv[1])
     t_start = time.monotonic()
-    results = {"kernel": os.uname().release, "import_s": None, "checks": {}}
+    results = {"kernel": os.uname().release, "import_s": None, "checks": {},
+               "python_start_s": _process_age_s()}
     t = time.monotonic()
     import numpy  # noqa: F401  the drivers' one heavy import, timed on its own
     import drivers.accel  # noqa: F401
@@ -500,5 +517,20 @@ def main(argv: list[str]) -> int:
     return 0
 
 
+def _process_age_s() -> float | None:
+    """Seconds since this process started (the interpreter's own start-up, under TCG)."""
+    try:
+        start_ticks = int(Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()[19])
+        uptime_s = float(Path("/proc/uptime").read_text().split()[0])
+        return uptime_s - start_ticks / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
+
+
 if __name__ == "__main__":
-    sys.exit(main(sys.argv))
+    rc = main(sys.argv)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    # The results are written and renamed; tearing the interpreter down (freeing
+    # numpy and the rest) only costs seconds under TCG.
+    os._exit(rc)

@@ -50,19 +50,24 @@ def test_pps_edges_carry_kernel_monotonic_timestamps(check):
 @pytest.mark.check("gpio_sim_pps")
 def test_pps_clock_locks_counts_the_missed_pulse_and_holds_over(check):
     rows, k, final = check["rows"], check["k"], check["final"]
-    skipped = {check["skipped_pulse"]} | {x["pulse"] for x in check["late_skipped"]}
-    assert len(rows) + len(skipped) == check["n_pulses"]
+    fed = [r for r in rows if r["fed"]]
+    # 10 are asked for within 30 periods; a host so loaded that fewer than 6 are on time
+    # (lock needs 3 and two labels) is reported with the lateness of each
+    assert len(fed) >= 6, f"only {len(fed)} pulses on time in {check['n_pulses']}: late {check['late_skipped']}"
+    not_fed = {check["skipped_pulse"]} | {x["pulse"] for x in check["late_skipped"]}
+    assert {r["pulse"] for r in fed} | not_fed == set(range(check["n_pulses"]))
     assert "locked" in check["states"]
     assert check["states"][-1] == final["state"] == "locked", check["states"]
-    assert final["source"] == "pps"
-    # every pulse not written is a pulse number the clock skipped (between accepted edges)
-    inner = {p for p in skipped if rows[0]["pulse"] < p < rows[-1]["pulse"]}
+    if final["sigma_ns"] <= 1e6:  # below the 1 ms floor of receiver messages: PPS, always
+        assert final["source"] == "pps"
     rejected = final["edges_rejected"]
-    assert rejected <= 2, f"{rejected} of {len(rows)} kernel-stamped edges rejected"
+    assert rejected <= 1, f"{rejected} of {len(fed)} kernel-stamped edges rejected"
     if rejected == 0:
-        assert final["pulses_missed"] == len(inner)
+        # every pulse the clock did not get is a pulse number it skipped
+        inner = {p for p in not_fed if fed[0]["pulse"] < p < fed[-1]["pulse"]}
+        assert final["pulses_missed"] == len(inner) >= 1
     # the model puts each accepted edge on its GPS second (in VM time: divide by k)
-    for r, res in zip(rows, check["residual_dilated_ns"]):
+    for r, res in zip(fed, check["residual_dilated_ns"]):
         if r["accepted"]:
             assert abs(res) / k < 3_000_000, (r["pulse"], res / k)
     # the pulses were paced on the VM's own CLOCK_MONOTONIC: no rate error beyond the pacing jitter

@@ -36,6 +36,7 @@ import os
 import re
 import shutil
 import subprocess
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -62,6 +63,14 @@ MODULES: tuple[tuple[str, str, str], ...] = (
 )
 # The one the issue names: gpio-sim must be a module of this kernel.
 MUST_BE_MODULE = "CONFIG_GPIO_SIM"
+
+# loglevel=5: warnings and notices reach the console, so a boot that stalls shows
+# where. Under TCG the emulated timers are slow and uneven: no_timer_check skips
+# the IO-APIC timer probe, tsc=reliable the clocksource watchdog (QEMU derives
+# the TSC from the host clock), mitigations=off the speculation workarounds
+# that make every syscall (9p, gpio, i2c ioctls) dearer in emulation.
+KERNEL_CMDLINE = ("console=ttyS0 loglevel=5 panic=-1 rdinit=/init edd=off no_timer_check "
+                  "tsc=reliable mitigations=off nowatchdog")
 
 # Bump when the initramfs recipe (init script, module list) changes.
 RECIPE_VERSION = "1"
@@ -90,6 +99,8 @@ class VmRun:
     # Guest uptime (s since the kernel started) at the init's milestones:
     # "init" (/init runs), "guest command" (modules and mounts done), "done".
     milestones: dict[str, float]
+    boots: int = 1  # boots it took (a boot stalled before /init is retried)
+    reached_init: bool = True  # the last boot got to /init
 
 
 # ---------------------------------------------------------------- private apt
@@ -419,26 +430,62 @@ def qemu_binary() -> str:
 
 
 def run_vm(image: VmImage, guest_script: str, share: Path, *, timeout_s: float = 90.0,
+           boot_timeout_s: float = 45.0, boot_attempts: int = 2,
            memory_mb: int = 1024, cpus: int = 2) -> VmRun:
-    """Boot the VM once; inside, ``guest_script`` runs with ``/bin/sh`` chrooted into the
-    host's root (read-only), with ``share`` writable at ``/tmp/hil``."""
+    """Boot the VM; inside, ``guest_script`` runs with ``/bin/sh`` chrooted into the
+    host's root (read-only), with ``share`` writable at ``/tmp/hil``.
+
+    A boot that has not reached /init after ``boot_timeout_s`` (seen once, on
+    a heavily loaded host: the kernel stalled before printing anything) is
+    stopped and started again, up to ``boot_attempts`` boots in all; the
+    whole of one boot is bounded by ``timeout_s`` (``timeout`` kills QEMU)."""
     share.mkdir(parents=True, exist_ok=True)
-    for stale in ("guest.rc", "guest.log"):
-        (share / stale).unlink(missing_ok=True)
     (share / "guest.sh").write_text(guest_script)
     cmd = ["timeout", "--kill-after=5", str(int(timeout_s)), qemu_binary(),
            "-accel", "tcg,thread=multi", "-cpu", "max", "-smp", str(cpus), "-m", str(memory_mb),
            "-nodefaults", "-no-user-config", "-nographic", "-no-reboot", "-serial", "stdio",
            "-kernel", str(image.vmlinuz), "-initrd", str(image.initramfs),
-           "-append", "console=ttyS0 quiet panic=-1 rdinit=/init",
+           "-append", KERNEL_CMDLINE,
            "-virtfs", "local,path=/,mount_tag=hostroot,security_model=none,readonly=on,multidevs=remap",
            "-virtfs", f"local,path={share},mount_tag=share,security_model=none"]
-    t0 = time.monotonic()
-    p = subprocess.run(cmd, stdin=subprocess.DEVNULL, capture_output=True, timeout=timeout_s + 15)
-    wall = time.monotonic() - t0
+    consoles = []
+    for attempt in range(1, boot_attempts + 1):
+        for stale in ("guest.rc", "guest.log", "results.json"):
+            (share / stale).unlink(missing_ok=True)
+        rc, wall, console, booted = _boot(cmd, timeout_s, boot_timeout_s)
+        consoles.append(console if len(consoles) == 0 else
+                        f"\n--- boot {attempt} (the one before did not reach /init in "
+                        f"{boot_timeout_s:.0f} s) ---\n{console}")
+        if booted:
+            break
     rc_file = share / "guest.rc"
     guest_rc = int(rc_file.read_text().strip()) if rc_file.exists() and rc_file.read_text().strip() else None
-    console = p.stdout.decode(errors="replace") + p.stderr.decode(errors="replace")
     milestones = {m.group(1): float(m.group(2))
                   for m in re.finditer(r"midspan-hil: (init|guest command|done) at ([\d.]+) s", console)}
-    return VmRun(p.returncode, guest_rc, wall, console, share, milestones)
+    return VmRun(rc, guest_rc, wall, "".join(consoles), share, milestones, attempt, booted)
+
+
+def _boot(cmd: list[str], timeout_s: float, boot_timeout_s: float) -> tuple[int, float, str, bool]:
+    """One QEMU run: (return code, wall s, console, reached /init)."""
+    t0 = time.monotonic()
+    p = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    chunks: list[bytes] = []
+    booted = threading.Event()
+
+    def pump():
+        for line in iter(p.stdout.readline, b""):
+            chunks.append(line)
+            if b"midspan-hil: init at" in line:
+                booted.set()
+
+    reader = threading.Thread(target=pump, daemon=True)
+    reader.start()
+    if not booted.wait(boot_timeout_s) and p.poll() is None:
+        p.terminate()  # our own `timeout`, which passes the signal on to QEMU
+    try:
+        p.wait(timeout=timeout_s + 15)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        p.wait()
+    reader.join(timeout=5)
+    return p.returncode, time.monotonic() - t0, b"".join(chunks).decode(errors="replace"), booted.is_set()
