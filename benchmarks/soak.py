@@ -222,8 +222,22 @@ class Sampler:
 
 
 # ----------------------------------------------------------------- the run
+class _RecentParts(list):
+    """A list that keeps only its last ``keep`` items (diagnostic stand-in, see ``--bound-innovations``)."""
+
+    def __init__(self, keep: int):
+        super().__init__()
+        self.keep = keep
+
+    def append(self, item) -> None:
+        super().append(item)
+        if len(self) > self.keep:
+            del self[: len(self) - self.keep]
+
+
 def run(hours: float, odr_hz: float | None, scenario: str, seed: int, out_dir: Path, sample_min: float,
-        rotate_min: float, jsonl: Path | None, modbus: bool = False, echo: bool = True):
+        rotate_min: float, jsonl: Path | None, modbus: bool = False, echo: bool = True,
+        bound_innovations: int | None = None):
     """The stepped appliance for ``hours`` simulated hours; returns (samples, recorder, extra)."""
     ns = argparse.Namespace(scenario=scenario, duration=hours * 3600.0, seed=seed, out=str(out_dir),
                             realtime=False, summary_json=None, motion=None, gnss_replay=None,
@@ -241,6 +255,10 @@ def run(hours: float, odr_hz: float | None, scenario: str, seed: int, out_dir: P
                                "thresholds_file": ""}, live)
         export.start()
     proc = Processor(cs.settings_for(sc), rec, live, truth=rig.truth_height_m, start_mono_ns=rig.host_now_ns())
+    if bound_innovations:
+        # Diagnostic only: OnlineFuser keeps every emitted step's innovations for
+        # ever (the leak this soak found); bounding them shows what else grows.
+        proc.fuser._innov = _RecentParts(bound_innovations)
     host = rig.host_now_ns
     accel = AccelDevice(rig.make_accel, range_g=sc.range_g, odr_hz=sc.odr_hz, clock_ns=host,
                         on_delivered=rig.on_delivered)
@@ -256,7 +274,9 @@ def run(hours: float, odr_hz: float | None, scenario: str, seed: int, out_dir: P
     if echo:
         print(f"soak: scenario {sc.name}, {sc.part} at {sc.odr_hz:g} Hz, GNSS {sc.gnss_rate_hz:g} Hz, "
               f"{hours:g} h simulated, seed {seed}, sample every {sample_min:g} min, "
-              f"rotation every {rotate_min:g} min, recordings in {out_dir}", flush=True)
+              f"rotation every {rotate_min:g} min, recordings in {out_dir}"
+              + (f"; DIAGNOSTIC: fuser innovations bounded to the last {bound_innovations} steps"
+                 if bound_innovations else ""), flush=True)
         print(_header(), flush=True)
     stop = threading.Event()
     wall0 = time.perf_counter()
@@ -431,6 +451,25 @@ def check_recordings(rec) -> tuple[bool, list[str], dict]:
                        "bytes": total_bytes, "span_h": span}
 
 
+def check_folder(folder: Path) -> dict:
+    """The recordings of a soak still running: every file but the newest (being written) complete."""
+    files = sorted(str(p) for p in folder.glob("*.mcap"))
+    if not files:
+        print(f"no recordings in {folder}")
+        return {}
+    summ = summarize(files)
+    done = summ.files[:-1]
+    complete = sum(f.complete for f in done)
+    gaps = sum(s.missing for s in summ.topics.values())
+    ok = complete == len(done) and gaps == 0
+    print(f"{'PASS' if ok else 'FAIL'}  recordings so far: {len(done)} finished files, {complete} with footer; "
+          f"the newest ({Path(files[-1]).name}, being written) read up to its last flushed chunk: "
+          f"{summ.files[-1].messages} messages; sequence gaps {gaps}; "
+          f"{sum(s.count for s in summ.topics.values())} messages over {summ.duration_s / 3600:.3f} h")
+    return {"finished": len(done), "complete": complete, "gaps": gaps, "ok": ok,
+            "span_h": summ.duration_s / 3600}
+
+
 def load_jsonl(path: str) -> list[Sample]:
     out = []
     with open(path) as fh:
@@ -468,6 +507,9 @@ def main(argv=None) -> int:
     ap.add_argument("--jsonl", help="write each sample here as it is taken")
     ap.add_argument("--json", help="write the figures and verdicts here at the end")
     ap.add_argument("--modbus", action="store_true", help="also serve Modbus TCP on 127.0.0.1 (a thread)")
+    ap.add_argument("--bound-innovations", type=int, metavar="N",
+                    help="diagnostic: keep only the fuser's last N steps of innovations (the known leak), "
+                         "to see what else grows; not the appliance as shipped")
     ap.add_argument("--analyze", metavar="JSONL", help="only analyze the samples of an earlier (or running) soak")
     args = ap.parse_args(argv)
 
@@ -479,8 +521,10 @@ def main(argv=None) -> int:
         hours = samples[-1].sim_h
         warm = args.warmup_h if args.warmup_h is not None else default_warmup_h(hours)
         print(f"{args.analyze}: {len(samples)} samples up to {hours:.2f} simulated hours "
-              f"({samples[-1].wall_s:.0f} s wall); the recordings check needs the finished run")
+              f"({samples[-1].wall_s:.0f} s wall); " + ("checking the recordings so far" if args.out else "pass --out DIR to check the recordings so far"))
         figs = report(samples, warm, every=max(1, len(samples) // 40))
+        if args.out:
+            figs["recordings_so_far"] = check_folder(Path(args.out))
         if args.json:
             Path(args.json).write_text(json.dumps(figs, indent=2, default=str) + "\n")
         return 0
@@ -495,7 +539,8 @@ def main(argv=None) -> int:
         out_dir = Path(tmp)
     try:
         samples, rec, extra = run(args.hours, args.odr_hz, args.scenario, args.seed, out_dir, sample_min,
-                                  args.rotate_min, Path(args.jsonl) if args.jsonl else None, modbus=args.modbus)
+                                  args.rotate_min, Path(args.jsonl) if args.jsonl else None, modbus=args.modbus,
+                                  bound_innovations=args.bound_innovations)
         print(f"\n{extra['hours']:g} simulated hours in {extra['wall_s']:.0f} s wall "
               f"({extra['hours'] * 3600 / extra['wall_s']:.1f}x real time); samples read {extra['samples_read']}, "
               f"fused {extra['samples_fused']}, dropped {extra['dropped_samples']}; GNSS fixes {extra['fixes']}; "
@@ -507,6 +552,7 @@ def main(argv=None) -> int:
         figs.setdefault("verdicts", {})["recordings complete"] = ok
         figs["recordings"] = rfig
         figs["run"] = extra
+        figs["run"]["bound_innovations"] = args.bound_innovations
         if args.json:
             Path(args.json).write_text(json.dumps(figs, indent=2, default=str) + "\n")
         return 0 if all(figs["verdicts"].values()) and len(figs["verdicts"]) == 5 else 1
