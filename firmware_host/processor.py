@@ -95,7 +95,7 @@ class Processor:
         self.sample_clock = SampleClock(settings.odr_hz, self.clock)
         self.decoder = StreamDecoder(leap_s=settings.leap_s)
         self.merger = StreamMerger(int(settings.merge_delay_s * NS))
-        self.fuser = OnlineFuser(settings.fusion)
+        self.fuser = OnlineFuser(settings.fusion, causal=False)
         self.splitter: CausalSplitter | None = None
         self.window: WindowStats | None = None
         self.t_ref_gps_ns: int | None = None
@@ -157,7 +157,8 @@ class Processor:
         self._pending_accel.append((np.asarray(batch.accel_mps2), true_t_gps_ns))
         try:
             released = self.sample_clock.add_batch(len(batch), batch.t_mono_start_ns, batch.t_mono_ns,
-                                                   overrun=batch.overrun, dropped_sets=batch.dropped_sets)
+                                                   overrun=batch.overrun, dropped_sets=batch.dropped_sets,
+                                                   t_mono_count_ns=getattr(batch, "t_mono_count_ns", None))
         except TimeSyncError as exc:
             self._pending_accel.pop()
             self._device("timesync", "degraded", f"sample clock refused a FIFO read: {exc}")

@@ -23,9 +23,16 @@ from .passes import ForwardFilter, NodeStore, smooth_span
 from .series import FusedSeries, Innovations
 
 
+_EMPTY = FusedSeries.concat([])
+
+
 class OnlineFuser:
-    def __init__(self, cfg: FusionConfig | None = None):
+    """``causal=False`` skips building the causal rows (the appliance publishes only the
+    smoothed stream); ``push_accel`` then returns an empty causal series."""
+
+    def __init__(self, cfg: FusionConfig | None = None, causal: bool = True):
         self.cfg = cfg or FusionConfig()
+        self.want_causal = causal
         self._pend_a_t: list[np.ndarray] = []
         self._pend_a_v: list[np.ndarray] = []
         self._pend_g: list[tuple[np.ndarray, ...]] = []  # (t, h, quality, sigma) before start
@@ -150,6 +157,8 @@ class OnlineFuser:
     def _forward(self, nodes: Nodes, i: int, j: int) -> FusedSeries:
         sl = slice(i, j)
         a, b = self.ff.run(nodes.t[sl], nodes.kind[sl], nodes.val[sl], nodes.raw[sl], nodes.r[sl], nodes.qa[sl])
+        if not self.want_causal:
+            return _EMPTY
         st = self.ff.store
         acc = np.nonzero(st.kind[a:b] == 0)[0] + a
         return FusedSeries.from_states(st.t[acc], st.x[acc], st.P[acc])
