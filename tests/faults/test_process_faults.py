@@ -94,7 +94,9 @@ def test_sigterm_under_load(tmp_path):
     live.proc.send_signal(signal.SIGTERM)
     rc = live.wait(10)
     stop_s = time.monotonic() - t0
-    assert rc == 130, live.stderr()  # the documented exit status of a signalled stop
+    # a clean stop is a success, as for ``midspan run`` under systemd (the stepped
+    # schedule returns 130 instead: see docs/faults.md)
+    assert rc == 0, live.stderr()
     assert stop_s < 5.0, f"stopped {stop_s:.2f} s after SIGTERM"
     s = json.loads(summary.read_text())
     files = sorted(out.glob("*.mcap"))
