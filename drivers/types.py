@@ -113,6 +113,9 @@ class AccelBatch:
     temperature_c: float | None = None
     dropped_sets: int = 0  # partial / resynchronised sets discarded in this read
     extra: dict = field(default_factory=dict)
+    # host monotonic when the read that latched the FIFO count returned (the count is
+    # its last byte, so the latch lies just before this); None when not measured
+    t_mono_count_ns: int | None = None
 
     def __post_init__(self) -> None:
         for name in ("counts", "accel_mps2"):

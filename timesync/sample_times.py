@@ -18,12 +18,25 @@ of the oldest and newest thirds; its phase from the tightest read of the
 newer half, raised by the expected slack ``p / (N + 1)`` of N reads at
 uniformly spread phases. Scheduling and bus latency only make ``s`` earlier
 than the latch, so a late read (even by milliseconds) never pulls the line:
-the estimate rests on the reads with the least latency. It assumes the FIFO
-count is latched early in the transaction (within ``latch_window_ns`` of
-``s``; the count is read first) and that the reads do not keep one phase
-against the sample clock (a read loop paced by the sensor's own FIFO
-interrupt would; wire DRDY then). A drifting oscillator is followed with a
-lag of about half the window.
+the estimate rests on the reads with the least latency. But even the quickest
+read's latch follows ``s`` by the entry latency and the bytes before the
+count on the wire (~75 us at 400 kHz, ~300 us at 100 kHz): a bias no
+statistic of the starts reveals. So a driver also gives ``t_mono_count_ns``,
+when the short read that latched the count returned; the count is its last
+byte, so the latch precedes it by that byte and a STOP (``count_latch_lead_ns``)
+plus the return latency. Sample ``x - 1`` was counted: ``T(x) < c + p``, and the
+line lies under the lower envelope of those points too. The phase is then the
+tightest of those bounds of the newer half less the expected slack
+``p / (N + 1)``, never below the start bound: what is left is the return
+latency of the quickest reads (~10-30 us), a small late bias. Without count
+times the start bound alone sets the phase (the count assumed latched within
+``latch_window_ns`` of ``s``). Either way the reads must not keep one phase
+against the sample clock: a loop at a fixed period does when the period is
+close to a ratio of small numbers of sample periods (0.1 s at 102 Hz is 10.2
+samples: every read at one of 5 phases, the boundary unseen up to 2 ms away),
+and so does a loop paced by the sensor's FIFO interrupt. Add a random delay
+within a sample period to each read (the appliance does), or wire DRDY. A
+drifting oscillator is followed with a lag of about half the window.
 
 Phase from DRDY. When the DRDY/INT line is wired its edges (gpiod, a few us of
 jitter) are numbered by their spacing and fitted with a line over
@@ -131,7 +144,12 @@ class SampleClock:
     drdy_window: edges in the DRDY line fit.
     drdy_stale_ns: DRDY edges older than this are not used (the line fell silent).
     latch_window_ns: the FIFO count is latched at most this long after
-        ``t_mono_start_ns`` (used only to count a gap).
+        ``t_mono_start_ns`` (used only to count a gap, when a batch has no
+        ``t_mono_count_ns``).
+    count_latch_lead_ns: the FIFO count is latched at least this long before
+        ``t_mono_count_ns``: its byte and the STOP on the wire (10 clocks:
+        25 us at 400 kHz, 100 us at 100 kHz; set it for the bus). The return
+        latency after them stays in the estimate as a small late bias.
     max_hold_reads: reads an ambiguous overrun batch may be held for.
     refit_interval_ns: how often the FIFO line is refitted (new tight reads are rare).
     """
@@ -140,7 +158,8 @@ class SampleClock:
                  window_s: float = 60.0, fifo_sigma_ns: float = 60_000.0,
                  drdy_delay_ns: int = 0, drdy_window: int = 256,
                  drdy_stale_ns: int = 2 * NS_PER_S, refit_interval_ns: int = 5 * NS_PER_S,
-                 latch_window_ns: int = 500_000, max_hold_reads: int = 8):
+                 latch_window_ns: int = 500_000, max_hold_reads: int = 8,
+                 count_latch_lead_ns: int = 25_000):
         if not (odr_hz > 0 and math.isfinite(odr_hz)):
             raise TimeSyncError(f"odr_hz must be a positive rate, got {odr_hz!r}")
         if not 0 < max_rate_error < 0.5:
@@ -155,6 +174,9 @@ class SampleClock:
         self.drdy_stale_ns = int(drdy_stale_ns)
         self.refit_interval_ns = int(refit_interval_ns)
         self.latch_window_ns = int(latch_window_ns)
+        if not 0 <= count_latch_lead_ns < self._p_nom_of(odr_hz):
+            raise TimeSyncError(f"count_latch_lead_ns must be in [0, one sample period), got {count_latch_lead_ns!r}")
+        self.count_latch_lead_ns = int(count_latch_lead_ns)
         self.max_hold_reads = int(max_hold_reads)
 
         self._p_nom = NS_PER_S / self.odr_hz
@@ -167,6 +189,7 @@ class SampleClock:
         # FIFO envelope points, one per read
         self._px: list[int] = []  # per read: first sample index not latched
         self._ps: list[int] = []  # per read: t_mono_start_ns - base
+        self._pu: list[float] = []  # per read: t_mono_count_ns - base (NaN: not given)
         self._fit_at: int | None = None
         # the line T(i) = base + A + p (i - i_a)
         self._i_a = 0
@@ -193,6 +216,10 @@ class SampleClock:
         self.ambiguous_held = 0
         self.drdy_edges = 0
         self.inconsistent = 0
+
+    @staticmethod
+    def _p_nom_of(odr_hz: float) -> float:
+        return NS_PER_S / float(odr_hz)
 
     # ------------------------------------------------------------------ DRDY
     def add_drdy(self, t_mono_ns) -> None:
@@ -316,10 +343,11 @@ class SampleClock:
         """
         start = bisect.bisect_left(self._ps, s_rel - self.window_ns)
         if start > 256:  # forget reads older than the window
-            del self._px[:start], self._ps[:start]
+            del self._px[:start], self._ps[:start], self._pu[:start]
             start = 0
         xs = np.asarray(self._px[start:], dtype=np.float64)
         ys = np.asarray(self._ps[start:], dtype=np.float64)
+        us = np.asarray(self._pu[start:], dtype=np.float64)
         n_pts = len(xs)
         if n_pts < 2:
             return
@@ -343,7 +371,22 @@ class SampleClock:
                 p, slope = p0, 0.0  # a line implying an impossible rate: keep the old one
             h = n_pts // 2
             rh = r[h:] - slope * X[h:]
-            A = float(rh.max()) + p / (n_pts - h + 1)
+            a_lo = float(rh.max())  # T(x) > s: the line is above every read start
+            A = a_lo + p / (n_pts - h + 1)
+            # T(x - 1) < latch < t_mono_count_ns: the line is below every count read's
+            # return plus a period. The count is the last byte of that short read, so its
+            # return follows the latch by a byte, a STOP and the return latency, while the
+            # start precedes it by the entry latency and the rest of the read (hundreds of
+            # us at 100 kHz): the nearer bound sets the phase, the start bound guards it.
+            uh = us[h:] - self.count_latch_lead_ns - p0 * X[h:] - slope * X[h:]
+            ok = np.isfinite(uh)
+            m = int(np.count_nonzero(ok))
+            if m >= max(8, (n_pts - h) // 2):
+                a_hi = float(uh[ok].min()) + p
+                if a_hi >= a_lo:
+                    A = max(a_lo, a_hi - p / (m + 1))
+                else:  # the two envelopes cross: a count time that is not after the latch
+                    self.inconsistent += 1
             self._fifo_locked = span_ns >= _FIFO_LOCK_SPAN_NS and n_pts >= _FIFO_LOCK_READS
             self._fifo_sigma = math.hypot(self.fifo_sigma_ns, 3.0 * p / (n_pts - h + 1))
             # reads of the newest interval that started after the sample the line says
@@ -358,8 +401,14 @@ class SampleClock:
 
     # ----------------------------------------------------------------- batches
     def add_batch(self, n_samples: int, t_mono_start_ns: int, t_mono_ns: int, *,
-                  overrun: bool = False, dropped_sets: int = 0) -> list[BatchTimes]:
+                  overrun: bool = False, dropped_sets: int = 0,
+                  t_mono_count_ns: int | None = None) -> list[BatchTimes]:
         """One FIFO drain: ``n_samples`` read between host ``t_mono_start_ns`` and ``t_mono_ns``.
+
+        ``t_mono_count_ns`` (optional): when the read that latched the FIFO count
+        returned; the latch lies between ``t_mono_start_ns`` and it. Given, it
+        bounds the phase from above as well (see the module docstring) and
+        replaces ``latch_window_ns`` in counting gaps.
 
         Returns the batches whose times are now final, oldest first: usually
         this one; none when an overrun batch is held back to count its gap
@@ -371,6 +420,14 @@ class SampleClock:
             if isinstance(v, (bool, float)) or not isinstance(v, (int, np.integer)):
                 raise TimeSyncError(f"{name} must be integer nanoseconds, got {v!r}")
         s, e, n = int(t_mono_start_ns), int(t_mono_ns), int(n_samples)
+        c = None
+        if t_mono_count_ns is not None:
+            if isinstance(t_mono_count_ns, (bool, float)) or not isinstance(t_mono_count_ns, (int, np.integer)):
+                raise TimeSyncError(f"t_mono_count_ns must be integer nanoseconds or None, got {t_mono_count_ns!r}")
+            c = int(t_mono_count_ns)
+            if not s <= c <= e:
+                raise TimeSyncError(f"the FIFO count read returned (t_mono_count_ns={c}) outside its drain "
+                                    f"[t_mono_start_ns={s}, t_mono_ns={e}]")
         if n > len(self._ar):
             self._ar = np.arange(2 * n, dtype=np.float64)
         if e < s:
@@ -378,6 +435,10 @@ class SampleClock:
         last = self._last_s
         if last is not None and s < last:
             raise TimeSyncError(f"FIFO read at t_mono_start_ns={s} is before the previous read ({last})")
+        # from here on e is the latest instant the count can have been latched at (the
+        # read's end, or the count read's return when given: then also an envelope point)
+        if c is not None:
+            e = c
         self._last_s = s
         if self._base is None:
             self._base = s
@@ -386,25 +447,26 @@ class SampleClock:
         flagged = bool(reason)
         self._failed = False
         self._update_models(s)
+        u = float(c - self._base) if c is not None else math.nan
         if self._held:
-            return self._add_while_held(n, s, e, reason)
+            return self._add_while_held(n, s, e, reason, u)
         if not flagged:
             # the FIFO loses nothing without latching its overrun bit
-            return [self._emit(n, s, e, 0, True, "")]
+            return [self._emit(n, s, e, 0, True, "", u)]
         counted = self._next + n
         lo, hi = self._predict_count(s, e)
         if lo is None:  # no sample clock yet: the nominal rate's estimate
-            return [self._emit(n, s, e, self._rough_gap(s, n), False, reason)]
+            return [self._emit(n, s, e, self._rough_gap(s, n), False, reason, u)]
         cands = set(range(max(0, lo - counted), max(0, hi - counted) + 1))
         if len(cands) == 1:
-            return [self._emit(n, s, e, cands.pop(), True, reason)]
+            return [self._emit(n, s, e, cands.pop(), True, reason, u)]
         # a sample boundary near the latch: later reads settle the count
-        self._held = [(n, s, e, reason)]
+        self._held = [(n, s, e, reason, u)]
         self._cands = cands
         self.ambiguous_held += 1
         return []
 
-    def _add_while_held(self, n: int, s: int, e: int, reason: str) -> list[BatchTimes]:
+    def _add_while_held(self, n: int, s: int, e: int, reason: str, u: float) -> list[BatchTimes]:
         """Narrow the held gap's candidates with a new read; release when one is left."""
         if not reason:
             lo, hi = self._predict_count(s, e)
@@ -413,25 +475,25 @@ class SampleClock:
                 keep = {g for g in self._cands if lo <= before + g <= hi}
                 if keep:
                     self._cands = keep
-            self._held.append((n, s, e, ""))
+            self._held.append((n, s, e, "", u))
             if len(self._cands) > 1 and len(self._held) <= self.max_hold_reads:
                 return []
             exact = len(self._cands) == 1
         else:
-            self._held.append((n, s, e, reason))
+            self._held.append((n, s, e, reason, u))
             exact = False
         # settled, or out of patience (then the middle candidate, marked inexact)
         c = sorted(self._cands)
         gap = c[len(c) // 2]
         held, self._held = self._held, []
-        out = [self._emit(*held[0][:3], gap, exact, held[0][3])]
+        out = [self._emit(*held[0][:3], gap, exact, *held[0][3:])]
         for b in held[1:]:
             if b[3]:  # a second loss while holding: its count from the line, inexact
                 lo, hi = self._predict_count(b[1], b[2])
                 g = max(0, (lo + hi) // 2 - (self._next + b[0])) if lo is not None else 0
-                out.append(self._emit(*b[:3], g, False, b[3]))
+                out.append(self._emit(*b[:3], g, False, *b[3:]))
             else:
-                out.append(self._emit(*b[:3], 0, True, ""))
+                out.append(self._emit(*b[:3], 0, True, "", b[4]))
         return out
 
     def add_failed_read(self, t_mono_start_ns: int, t_mono_ns: int) -> None:
@@ -509,7 +571,8 @@ class SampleClock:
             for kk in votes:
                 votes[kk] //= 2
 
-    def _emit(self, n: int, s: int, e: int, gap: int, exact: bool, reason: str) -> BatchTimes:
+    def _emit(self, n: int, s: int, e: int, gap: int, exact: bool, reason: str,
+              u: float = math.nan) -> BatchTimes:
         """Give the batch its times (the hot path: kept to a few numpy operations)."""
         gaps: tuple[Gap, ...] = ()
         first = self._next + gap
@@ -522,6 +585,7 @@ class SampleClock:
         self._next = x
         self._px.append(x)
         self._ps.append(s - self._base)
+        self._pu.append(u)
         fit = self._drdy_fit
         if fit is not None and (self._drdy_off is None or self.batches % 16 == 0
                                 or self._drdy_off_votes.get(self._drdy_off, 0) < 32):

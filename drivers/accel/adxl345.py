@@ -94,8 +94,13 @@ class ADXL345(Accelerometer):
         return not self.dev.read_reg(R.addr("POWER_CTL")) & rm.ADXL345_POWER_MEASURE
 
     def _drain(self) -> AccelBatch:
-        t0 = self.clock.monotonic_ns()  # before the read that latches the FIFO count
+        # The FIFO count is latched while FIFO_STATUS, the last byte of this read, is
+        # clocked out: between t0 (before the read) and t_count (after it returned),
+        # just before t_count. Time sync bounds the sample clock's phase by both. (A
+        # retried read latched in its last attempt, still inside the two.)
+        t0 = self.clock.monotonic_ns()
         src, status = self.dev.read_many(((R.addr("INT_SOURCE"), 1), (R.addr("FIFO_STATUS"), 1)))
+        t_count = self.clock.monotonic_ns()
         overrun = bool(src[0] & rm.ADXL345_INT_OVERRUN)
         if overrun:
             self._count("overruns")
@@ -114,7 +119,7 @@ class ADXL345(Accelerometer):
         t1 = self.clock.monotonic_ns()
         counts = decode_sets(b"".join(chunks))
         retried = self.dev.counters.retries != retries_before
-        return self._batch(t0, t1, counts, self._scale_mps2, overrun, 0, int_source=src[0],
+        return self._batch(t0, t1, counts, self._scale_mps2, overrun, 0, t_count, int_source=src[0],
                            fifo_entries=n_reported, retried=retried)
 
     def read_temperature_c(self) -> float | None:

@@ -165,10 +165,14 @@ class ADXL355(Accelerometer):
         return bool(self.dev.read_reg(R.addr("POWER_CTL")) & rm.ADXL355_POWER_STANDBY)
 
     def _drain(self) -> AccelBatch:
-        # The batch's start time is taken before the read that latches the FIFO
-        # count: time sync places the newest counted sample before that latch.
+        # The FIFO count is latched while FIFO_ENTRIES, the last byte of this short
+        # read, is clocked out: between t0 (before the read) and t_count (after it
+        # returned), and just before t_count (one byte, a STOP and the return
+        # latency), while t0 precedes it by the entry latency and three bytes. Time
+        # sync bounds the sample clock's phase by both.
         t0 = self.clock.monotonic_ns()
         status, entries = self.dev.read_regs(R.addr("STATUS"), 2)  # STATUS, FIFO_ENTRIES
+        t_count = self.clock.monotonic_ns()
         # STATUS is also read at the end of every FIFO transaction, so this
         # FIFO_OVR covers only the time since the last read ended.
         ovr_before = bool(status & rm.ADXL355_STATUS_FIFO_OVR)
@@ -200,7 +204,7 @@ class ADXL355(Accelerometer):
             self._count("dropped_sets", dec.dropped_sets)
         self._count("empty_words", dec.empty_words)
         return self._batch(t0, t1, dec.counts, self._scale_mps2, overrun, dec.dropped_sets + lost_carry,
-                           status=status, fifo_entries=n, retried=retried)
+                           t_count, status=status, fifo_entries=n, retried=retried)
 
     def read_temperature_c(self) -> float | None:
         self._check_open()

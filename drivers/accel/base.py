@@ -230,7 +230,7 @@ class Accelerometer(abc.ABC):
         self._c[name] += n
 
     def _batch(self, t0: int, t1: int, counts: np.ndarray, scale_mps2: float, overrun: bool,
-               dropped_sets: int = 0, **extra) -> AccelBatch:
+               dropped_sets: int = 0, t_count: int | None = None, **extra) -> AccelBatch:
         temp = None
         if self.temperature_period_ns is not None and (
                 self._last_temp_mono_ns is None or t1 - self._last_temp_mono_ns >= self.temperature_period_ns):
@@ -239,7 +239,7 @@ class Accelerometer(abc.ABC):
         return AccelBatch(t_mono_start_ns=t0, t_mono_ns=t1, counts=counts,
                           accel_mps2=counts * scale_mps2, overrun=overrun, part=self.part,
                           odr_hz=self._config.odr_hz, temperature_c=temp,
-                          dropped_sets=dropped_sets, extra=extra)
+                          dropped_sets=dropped_sets, extra=extra, t_mono_count_ns=t_count)
 
     def _empty_batch(self, overrun: bool = False, **extra) -> AccelBatch:
         t = self.clock.monotonic_ns()
