@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import queue
+import random
 import sys
 import threading
 import time
@@ -39,6 +40,15 @@ class Appliance:
         self._next_supervise_ns = 0
         self.stopped_by = ""
         self._last_state: dict[str, tuple[str, str]] = {}
+        # Reads at a fixed period lock onto the sensor's sample clock (0.1 s at 102 Hz is
+        # 10.2 samples: every read at one of 5 phases, the sample boundary unseen up to
+        # 2 ms away); the FIFO-phase estimate needs reads at spread phases, so each read
+        # waits a random part of a sample period (timesync.sample_times, docs/timesync.md).
+        self._dither = random.Random(0x6D696473)
+
+    def read_dither_ns(self) -> int:
+        """A random delay within one nominal sample period, added to each read's schedule."""
+        return int(self._dither.random() * NS / self.accel.odr_hz)
 
     # -------------------------------------------------------------- one round
     def acquire(self) -> list[tuple[str, object]]:
@@ -101,7 +111,7 @@ class Appliance:
             if stop is not None and stop.is_set():
                 self.stopped_by = "signal"
                 break
-            rig.advance(t0 + k * step_ns)
+            rig.advance(t0 + k * step_ns + min(self.read_dither_ns(), step_ns // 2))
             self.feed(self.acquire())
             now = rig.host_now_ns()
             self.proc.step(now)
@@ -131,7 +141,7 @@ class Appliance:
                     if items:
                         q.put(items)
                     next_t += tick_s
-                    delay = next_t - time.monotonic()
+                    delay = next_t + self.read_dither_ns() / NS - time.monotonic()
                     if delay > 0:
                         stop.wait(delay)
                     else:
