@@ -7,7 +7,11 @@ Linux adapter gives. The bus keeps its own time cursor in GPS time, never
 behind the world's: every transaction costs the host latency of
 :mod:`drivers.sim.latency` plus the wire time at ``clock_hz``, so a driver
 polling in a loop sees time pass as on a real host, and the device models see
-each access at the moment the first bit reaches them.
+each access at the moment its bits reach them: a transaction starts after the
+entry latency, and a device with an ``at(t_gps_ns, byte_ns)`` method is told,
+before each message, when that message's first data byte is clocked (a
+status or count register is sampled when its own byte goes out, not when the
+transaction starts: at 100 kHz the difference is hundreds of microseconds).
 
 Fault switches (``World.faults``), all optional ``params``:
 
@@ -190,19 +194,27 @@ class SimI2CBus:
         if err is not None and self._rng.random() < float(err.params.get("p", 1.0)):
             dev.begin(t_start)
             if self._rng.random() < float(err.params.get("partial_p", 0.5)):
-                self._run(dev, ops, partial=True)
+                self._run(dev, ops, partial=True, t_start_gps_ns=t_start)
             dev.end(False)
             self._finish(t_start, wire // 2)
             raise _oserror(int(err.params.get("errno", errno.EREMOTEIO)))
         dev.begin(t_start)
-        out = self._run(dev, ops, partial=False)
+        out = self._run(dev, ops, partial=False, t_start_gps_ns=t_start)
         dev.end(True)
         self._finish(t_start, wire)
         return out
 
-    def _run(self, dev: SimDevice, ops: list[tuple], partial: bool) -> list[bytes]:
+    def _run(self, dev: SimDevice, ops: list[tuple], partial: bool, t_start_gps_ns: int) -> list[bytes]:
         out = []
+        at = getattr(dev, "at", None)
+        clk_ns = 1e9 / self.clock_hz
+        clocks = 0  # clocks on the wire before this message (wire_ns's accounting)
         for op in ops:
+            n_bytes = len(op[1]) if op[0] == "w" else op[1]
+            if at is not None:
+                # (repeated) START and the address byte precede the first data byte
+                at(t_start_gps_ns + int(round((clocks + 1 + 9) * clk_ns)), 9 * clk_ns)
+            clocks += 1 + 9 * (1 + n_bytes)
             if op[0] == "w":
                 dev.i2c_write(op[1])
             else:

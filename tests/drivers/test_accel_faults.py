@@ -288,7 +288,10 @@ def test_reads_that_end_inside_a_set_lose_nothing():
         total += len(b)
     c = acc.counters
     assert split > 20 and c.overruns == 0 and c.resyncs == 0 and c.dropped_sets == 0
-    assert total >= twin.samples_generated - 1  # only the newest, half-written set is pending
+    # only the newest, half-written set of those converted by the last count latch is
+    # pending (conversions during the data burst stay in the FIFO for the next read)
+    latched = len(twin.sample_times_gps_ns(0, world.gps_of_mono_ns(b.t_mono_count_ns)))
+    assert total >= latched - 1
     # Now drain too slowly: overruns drop single words, heads land anywhere
     # in a set, and still no sample handed out is garbage.
     for _ in range(60):

@@ -251,8 +251,12 @@ def test_adxl345_power_on_and_stream_fifo(rig345):
     t_on = bus.now_gps_ns()
     world.advance_to(t_on + 5 * MS)
     made = twin.sample_times_gps_ns(world.t0_gps_ns, t_on + 5 * MS + 1)
-    assert len(made) == 16  # 3168 Hz for 5 ms plus the 70 us of the write that started it
-    assert rd(bus, A345, 0x39, 1)[0] & 0x3F == 16
+    # 3168 Hz for 5 ms: measuring starts once the write's value byte is in (28 of its
+    # 29 clocks at 400 kHz), 2.5 us before the write returns
+    assert len(made) == 15 and 0 < t_on - twin.runs[-1].start_gps_ns <= 2_500
+    # FIFO_STATUS is sampled as its byte goes out, 29 clocks (72.5 us) into the read
+    assert rd(bus, A345, 0x39, 1)[0] & 0x3F == len(
+        twin.sample_times_gps_ns(world.t0_gps_ns, t_on + 5 * MS + 72_500 + 1))
     assert not rd(bus, A345, 0x30, 1)[0] & 0x01
     wait(world, bus, 20 * MS)
     assert rd(bus, A345, 0x39, 1)[0] & 0x3F == 33  # 32 in the FIFO + the output registers
@@ -315,11 +319,12 @@ def test_adxl355_axis_stagger_leaves_the_newest_set_half_written():
     bus.write_byte_data(A355, 0x2D, 0x00)
     t_on = bus.now_gps_ns()
     first = twin.sample_times_gps_ns(t_on, t_on + 10 * MS)[0]
-    world.advance_to(first + 50_000)  # X written, Y not yet
+    lead = 72_500  # FIFO_ENTRIES is sampled as its byte goes out, 29 clocks into the read
+    world.advance_to(first + 50_000 - lead)  # X written, Y not yet
     assert rd(bus, A355, 0x05, 1)[0] == 1
-    world.advance_to(first + 150_000)
+    world.advance_to(first + 150_000 - lead)
     assert rd(bus, A355, 0x05, 1)[0] == 2
-    world.advance_to(first + 240_000)  # Z written; the next X comes at +250 us
+    world.advance_to(first + 240_000 - lead)  # Z written; the next X comes at +250 us
     assert rd(bus, A355, 0x05, 1)[0] == 3
 
 
