@@ -33,8 +33,10 @@ except ImportError:  # pragma: no cover
         pass
 
 NS = 1_000_000_000
-# What a cut or damaged file can raise from the stream reader.
-_CUT_ERRORS = (McapError, EOFError, struct.error, ValueError, _ZstdError, KeyError, IndexError)
+# What a cut or damaged file can raise from the stream reader. OverflowError:
+# a length field inside a chunk past 2**63 reaches BytesIO.read.
+_CUT_ERRORS = (McapError, EOFError, struct.error, ValueError, _ZstdError, KeyError, IndexError,
+               OverflowError)
 
 
 @dataclass(frozen=True)

@@ -101,3 +101,56 @@ def mcap_record_offsets(data: bytes) -> list[int]:
             break
         i += 9 + n
     return out
+
+
+def _walk(data: bytes, start: int) -> list[int]:
+    out, i = [], start
+    while i + 9 <= len(data):
+        out.append(i)
+        n = int.from_bytes(data[i + 1:i + 9], "little")
+        if n > len(data):
+            break
+        i += 9 + n
+    return out
+
+
+def chunk_records(data: bytes, at: int) -> bytes:
+    """The (decompressed) records inside the chunk record at offset ``at``."""
+    import struct
+
+    import zstandard
+
+    body = data[at + 9:at + 9 + int.from_bytes(data[at + 1:at + 9], "little")]
+    clen = struct.unpack_from("<I", body, 28)[0]
+    compression = body[32:32 + clen]
+    rlen = struct.unpack_from("<Q", body, 32 + clen)[0]
+    records = body[40 + clen:40 + clen + rlen]
+    return zstandard.decompress(records) if compression == b"zstd" else records
+
+
+def rechunk(data: bytes, at: int, inner: bytes) -> bytes:
+    """``data`` with the chunk at ``at`` holding ``inner`` instead, re-compressed,
+    with its sizes and CRC made right (so the reader gets past the checks)."""
+    import struct
+    import zlib
+
+    import zstandard
+
+    body = data[at + 9:at + 9 + int.from_bytes(data[at + 1:at + 9], "little")]
+    start, end = struct.unpack_from("<QQ", body, 0)
+    clen = struct.unpack_from("<I", body, 28)[0]
+    compression = body[32:32 + clen]
+    packed = zstandard.compress(inner) if compression == b"zstd" else inner
+    nbody = (struct.pack("<QQQI", start, end, len(inner), zlib.crc32(inner)) + struct.pack("<I", clen)
+             + compression + struct.pack("<Q", len(packed)) + packed)
+    return data[:at] + b"\x06" + struct.pack("<Q", len(nbody)) + nbody + data[at + 9 + len(body):]
+
+
+@st.composite
+def mcap_chunk_mutated(draw, data: bytes, max_ops: int = 4) -> bytes:
+    """A recording with the records *inside* one chunk mutated and the chunk
+    re-compressed with a correct CRC: what a writer bug or a crafted file
+    gives, past the CRC and zstd checks that stop plain byte mutations."""
+    at = draw(st.sampled_from([o for o in mcap_record_offsets(data) if data[o] == 0x06]))
+    inner = chunk_records(data, at)
+    return rechunk(data, at, draw(mutated([inner], max_ops=max_ops, hot=_walk(inner, 0))))

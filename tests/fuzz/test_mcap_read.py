@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from tests.fuzz.strategies import ci, mcap_record_offsets, mutated
+from tests.fuzz.strategies import ci, chunk_records, mcap_chunk_mutated, mcap_record_offsets, mutated, rechunk
 from tests.fuzz.targets import check_inspect_cli, check_mcap_reader, check_replay_cli, make_recording
 
 
@@ -58,6 +58,12 @@ def test_reader_on_mutated_recordings(recording, folder, data):
     check_mcap_reader(data.draw(damaged(recording, 6)), folder)
 
 
+@ci(40)
+@given(st.data())
+def test_reader_on_recordings_with_damaged_records_inside_a_chunk(recording, folder, data):
+    check_mcap_reader(data.draw(mcap_chunk_mutated(recording)), folder)
+
+
 @ci(12)
 @given(st.data())
 def test_inspect_on_mutated_recordings(recording, folder, data):
@@ -91,3 +97,21 @@ def test_regression_chunk_with_a_huge_data_length(recording, folder):
     reps: list[FileReport] = []
     msgs = list(iter_messages(f"{folder}/fuzzed.mcap", reports=reps))
     assert msgs and not reps[0].complete and reps[0].error  # the first chunk's messages, and why it stopped
+
+
+def test_regression_record_inside_a_chunk_with_a_length_past_2_63(recording, folder):
+    # Found by test_reader_on_recordings_with_damaged_records_inside_a_chunk:
+    # a record of unknown opcode inside a chunk (CRC right) whose length is
+    # 2**63 + 1; the mcap reader's BytesIO.read raised OverflowError, which
+    # was not among the errors a damaged chunk may raise, so it came out of
+    # iter_messages instead of the chunk being skipped and counted.
+    import struct
+
+    from firmware_host.mcap_read import FileReport, iter_messages
+
+    at = [o for o in mcap_record_offsets(recording) if recording[o] == 0x06][1]
+    bad = rechunk(recording, at, b"\x7f" + struct.pack("<Q", (1 << 63) + 1) + chunk_records(recording, at))
+    check_mcap_reader(bad, folder)
+    reps: list[FileReport] = []
+    n = sum(1 for _ in iter_messages(f"{folder}/fuzzed.mcap", reports=reps))
+    assert n and reps[0].damaged_chunks == 1 and not reps[0].complete
