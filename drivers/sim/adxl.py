@@ -13,12 +13,7 @@ Gauss-Markov processes, white noise at the profile's density, then
 quantisation and clipping at the range.
 
 The model is lazy: a twin brings itself up to date when the bus touches it,
-at the moment the transaction reaches it (the bus's time, GPS ns), again at
-each message of a combined transaction, and samples a status or count
-register (ADXL355 STATUS, FIFO_ENTRIES; ADXL345 INT_SOURCE, FIFO_STATUS) when
-its own byte is clocked out: the serial interface loads each byte into its
-shift register as it starts sending it, so a conversion finished while the
-address and the earlier bytes were on the wire is counted.
+at the moment the transaction reaches it (the bus's time, GPS ns).
 
 Sample clock. Leaving standby (or changing the rate while measuring) starts
 a *run*; sample ``k = 1, 2, ...`` of a run is taken at
@@ -110,7 +105,6 @@ class SimAccel:
         self._t_gps_ns = world.t_gps_ns  # how far the model has been brought up to date
         self._powered = True
         self._txn_popped: list = []
-        self._byte_t0, self._byte_ns = 0, 0.0  # the current message's first byte, byte time
         # Delivered-sample truth waits here for take_delivered(); beyond
         # truth_limit sets the oldest are dropped (and counted) so a long run
         # that never asks does not grow without bound.
@@ -325,17 +319,6 @@ class SimAccel:
     def begin(self, t_gps_ns: int) -> None:
         self._advance(t_gps_ns)
         self._txn_popped = []
-        self._byte_t0, self._byte_ns = int(t_gps_ns), 0.0
-
-    def at(self, t_gps_ns: int, byte_ns: float) -> None:
-        """The bus: the next message's first data byte is clocked at ``t_gps_ns``, each byte ``byte_ns``."""
-        self._advance(t_gps_ns)
-        self._byte_t0, self._byte_ns = int(t_gps_ns), float(byte_ns)
-
-    def _at_byte(self, j: int) -> None:
-        """Bring the model up to the instant byte ``j`` of the current message is clocked out."""
-        if j and self._byte_ns:
-            self._advance(self._byte_t0 + int(round(j * self._byte_ns)))
 
 
 class SimADXL355(SimAccel):
@@ -408,7 +391,14 @@ class SimADXL355(SimAccel):
         raw[:, :, 2] = words & 0xFF
         blob = raw.tobytes()
         stagger, staged, now = self.axis_stagger_ns, self._staged, self._gen_t_gps_ns
-        for i in range(len(times)):
+        if not stagger and not staged:
+            # Every word of a set enters at the sample instant (<= now): all go
+            # straight into the FIFO, so write them in one go.
+            self._write_sets(times, true, measured, blob)
+            n = len(times)
+        else:
+            n = 0
+        for i in range(n, len(times)):
             rec = (int(times[i]), true[i], measured[i])
             base = 9 * i
             for axis in range(3):
@@ -422,6 +412,24 @@ class SimADXL355(SimAccel):
         last[0, 2] &= 0xF0  # XDATA1 has no marker bit
         self._latest = last.tobytes()
         self._data_rdy = True
+
+    def _write_sets(self, times, true, measured, blob: bytes) -> None:
+        """``_write_entry`` for each word of each set, in order, without the per-word calls:
+        the FIFO keeps the newest ``ADXL355_FIFO_DEPTH`` entries, the rest count as overwritten."""
+        entries = []
+        for i, (t, tr, ms) in enumerate(zip(times.tolist(), true, measured)):
+            rec, b = (t, tr, ms), 9 * i
+            entries += ((blob[b:b + 3], 0, rec), (blob[b + 3:b + 6], 1, rec), (blob[b + 6:b + 9], 2, rec))
+        fifo = self.fifo
+        over = len(fifo) + len(entries) - rm.ADXL355_FIFO_DEPTH
+        if over > 0:
+            self._ovr = True
+            self.samples_overwritten += over
+            drop = min(over, len(fifo))
+            for _ in range(drop):
+                fifo.popleft()
+            entries = entries[over - drop:]
+        fifo.extend(entries)
 
     def _write_entry(self, entry) -> None:
         if len(self.fifo) >= rm.ADXL355_FIFO_DEPTH:
@@ -442,8 +450,7 @@ class SimADXL355(SimAccel):
         if not data:
             return
         self._pointer = data[0] & 0x3F
-        for j, value in enumerate(data[1:], start=1):
-            self._at_byte(j + 1)  # a register takes its value once the byte is in
+        for value in data[1:]:
             self._write_reg(self._pointer, value)
             self._pointer = (self._pointer + 1) & 0x3F
 
@@ -473,10 +480,8 @@ class SimADXL355(SimAccel):
         out = bytearray()
         fifo_byte = 0
         entry = b""
-        for j in range(n):
+        for _ in range(n):
             p = self._pointer
-            if p in (0x04, 0x05):
-                self._at_byte(j)  # STATUS, FIFO_ENTRIES: sampled as their byte goes out
             if p == 0x11:
                 # FIFO_DATA does not auto-increment: each 3 bytes pop one entry.
                 if fifo_byte % 3 == 0:
@@ -631,8 +636,7 @@ class SimADXL345(SimAccel):
         if not data:
             return
         self._pointer = data[0] & 0x3F
-        for j, value in enumerate(data[1:], start=1):
-            self._at_byte(j + 1)  # a register takes its value once the byte is in
+        for value in data[1:]:
             self._write_reg(self._pointer, value)
             self._pointer = (self._pointer + 1) & 0x3F
 
@@ -658,13 +662,11 @@ class SimADXL345(SimAccel):
         out = bytearray()
         start = self._pointer
         head = self.fifo[0][0] if self.fifo else self._latest
-        for j in range(n):
+        for _ in range(n):
             p = self._pointer
             if 0x32 <= p <= 0x37:
                 out.append(head[p - 0x32])
             else:
-                if p in (0x30, 0x39):
-                    self._at_byte(j)  # INT_SOURCE, FIFO_STATUS: sampled as their byte goes out
                 out.append(self._read_reg(p))
             self._pointer = (p + 1) & 0x3F
         if 0x32 <= start <= 0x37:

@@ -340,6 +340,28 @@ def test_adxl355_fifo_read_in_one_go_equals_the_byte_path(n):
         twin = bus.attach(SimADXL355(world, odr_error=0.01))
         bus.write_byte_data(A355, 0x2D, 0x00)
         wait(world, bus, 20 * MS)  # the FIFO fills (32 sets): more than a short read takes
+        bus.write_byte_data(A355, 0x2D, 0x01)  # standby: no new sets while the two reads differ in length
         data = rd(bus, A355, start, n + (start == 0x10))
         got.append((data[start == 0x10:], rd(bus, A355, 0x05, 1), twin.take_delivered().t_gps_ns.tolist()))
     assert got[0] == got[1]
+
+
+@pytest.mark.parametrize("before, n_sets", [(0, 5), (90, 1), (90, 5), (96, 40), (10, 32)])
+def test_adxl355_sets_written_in_one_go_equal_word_by_word(before, n_sets):
+    """The bulk FIFO write keeps the same words, overrun flag and overwritten count."""
+    twins = [SimADXL355(World(seed=2)) for _ in range(2)]
+    rng = np.random.default_rng(before + n_sets)
+    times = np.arange(n_sets, dtype=np.int64) * 1000
+    true, meas = rng.normal(size=(n_sets, 3)), rng.normal(size=(n_sets, 3))
+    blob = rng.integers(0, 256, 9 * n_sets, dtype=np.uint8).tobytes()
+    for tw in twins:
+        tw.fifo.extend((bytes(3), k % 3, None) for k in range(before))
+    twins[0]._write_sets(times, true, meas, blob)
+    for i in range(n_sets):
+        rec = (int(times[i]), true[i], meas[i])
+        for axis in range(3):
+            twins[1]._write_entry((blob[9 * i + 3 * axis: 9 * i + 3 * axis + 3], axis, rec))
+    a, b = twins
+    assert [(e[0], e[1]) for e in a.fifo] == [(e[0], e[1]) for e in b.fifo]
+    assert [e[2] is None or e[2][0] for e in a.fifo] == [e[2] is None or e[2][0] for e in b.fifo]
+    assert (a._ovr, a.samples_overwritten) == (b._ovr, b.samples_overwritten)
