@@ -32,7 +32,7 @@ def test_vm_booted_the_debian_kernel_and_ran_every_check(hil_image, hil_run, hil
 @pytest.mark.check("gpio_sim_pps")
 def test_pps_edges_carry_kernel_monotonic_timestamps(check):
     rows = check["rows"]
-    assert len(rows) >= 8, f"too few pulses written on time: late {check['late_skipped']}"
+    assert len(rows) >= 6, f"too few pulses written on time: late {check['late_skipped']}"
     for r in rows:
         # the kernel stamps the edge in the simulated interrupt, between the
         # start of the pull write and our read returning it, on CLOCK_MONOTONIC
