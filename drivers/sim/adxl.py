@@ -13,7 +13,12 @@ Gauss-Markov processes, white noise at the profile's density, then
 quantisation and clipping at the range.
 
 The model is lazy: a twin brings itself up to date when the bus touches it,
-at the moment the transaction reaches it (the bus's time, GPS ns).
+at the moment the transaction reaches it (the bus's time, GPS ns), again at
+each message of a combined transaction, and samples a status or count
+register (ADXL355 STATUS, FIFO_ENTRIES; ADXL345 INT_SOURCE, FIFO_STATUS) when
+its own byte is clocked out: the serial interface loads each byte into its
+shift register as it starts sending it, so a conversion finished while the
+address and the earlier bytes were on the wire is counted.
 
 Sample clock. Leaving standby (or changing the rate while measuring) starts
 a *run*; sample ``k = 1, 2, ...`` of a run is taken at
@@ -105,6 +110,7 @@ class SimAccel:
         self._t_gps_ns = world.t_gps_ns  # how far the model has been brought up to date
         self._powered = True
         self._txn_popped: list = []
+        self._byte_t0, self._byte_ns = 0, 0.0  # the current message's first byte, byte time
         # Delivered-sample truth waits here for take_delivered(); beyond
         # truth_limit sets the oldest are dropped (and counted) so a long run
         # that never asks does not grow without bound.
@@ -319,6 +325,17 @@ class SimAccel:
     def begin(self, t_gps_ns: int) -> None:
         self._advance(t_gps_ns)
         self._txn_popped = []
+        self._byte_t0, self._byte_ns = int(t_gps_ns), 0.0
+
+    def at(self, t_gps_ns: int, byte_ns: float) -> None:
+        """The bus: the next message's first data byte is clocked at ``t_gps_ns``, each byte ``byte_ns``."""
+        self._advance(t_gps_ns)
+        self._byte_t0, self._byte_ns = int(t_gps_ns), float(byte_ns)
+
+    def _at_byte(self, j: int) -> None:
+        """Bring the model up to the instant byte ``j`` of the current message is clocked out."""
+        if j and self._byte_ns:
+            self._advance(self._byte_t0 + int(round(j * self._byte_ns)))
 
 
 class SimADXL355(SimAccel):
@@ -450,7 +467,8 @@ class SimADXL355(SimAccel):
         if not data:
             return
         self._pointer = data[0] & 0x3F
-        for value in data[1:]:
+        for j, value in enumerate(data[1:], start=1):
+            self._at_byte(j + 1)  # a register takes its value once the byte is in
             self._write_reg(self._pointer, value)
             self._pointer = (self._pointer + 1) & 0x3F
 
@@ -480,8 +498,10 @@ class SimADXL355(SimAccel):
         out = bytearray()
         fifo_byte = 0
         entry = b""
-        for _ in range(n):
+        for j in range(n):
             p = self._pointer
+            if p in (0x04, 0x05):
+                self._at_byte(j)  # STATUS, FIFO_ENTRIES: sampled as their byte goes out
             if p == 0x11:
                 # FIFO_DATA does not auto-increment: each 3 bytes pop one entry.
                 if fifo_byte % 3 == 0:
@@ -636,7 +656,8 @@ class SimADXL345(SimAccel):
         if not data:
             return
         self._pointer = data[0] & 0x3F
-        for value in data[1:]:
+        for j, value in enumerate(data[1:], start=1):
+            self._at_byte(j + 1)  # a register takes its value once the byte is in
             self._write_reg(self._pointer, value)
             self._pointer = (self._pointer + 1) & 0x3F
 
@@ -662,11 +683,13 @@ class SimADXL345(SimAccel):
         out = bytearray()
         start = self._pointer
         head = self.fifo[0][0] if self.fifo else self._latest
-        for _ in range(n):
+        for j in range(n):
             p = self._pointer
             if 0x32 <= p <= 0x37:
                 out.append(head[p - 0x32])
             else:
+                if p in (0x30, 0x39):
+                    self._at_byte(j)  # INT_SOURCE, FIFO_STATUS: sampled as their byte goes out
                 out.append(self._read_reg(p))
             self._pointer = (p + 1) & 0x3F
         if 0x32 <= start <= 0x37:
