@@ -37,6 +37,12 @@ Stages:
 
 "Appliance only" is the whole run minus the twins.
 
+Before the measured runs a short warm-up run of each case fills numba's
+on-disk cache (the fusion kernels compile on first use, seconds of CPU that
+a long-running appliance pays once at start, not per data-second).
+The peak RSS is the process's high-water mark, so a later case reports the
+larger of its own peak and the earlier cases'.
+
     .venv/bin/python benchmarks/simulate_speed.py [--paper-s 300] [--wilford-s 200] [--profile-s 60]
 """
 from __future__ import annotations
@@ -182,6 +188,7 @@ def main() -> int:
     ap.add_argument("--paper-s", type=float, default=300.0, help="simulated seconds, paper at 100 Hz")
     ap.add_argument("--wilford-s", type=float, default=200.0, help="simulated seconds, wilford at 1 kHz")
     ap.add_argument("--profile-s", type=float, default=60.0, help="simulated seconds of the profiled runs")
+    ap.add_argument("--warmup-s", type=float, default=5.0, help="simulated seconds of the warm-up run per case")
     ap.add_argument("--only", choices=sorted(CASES), help="run one case")
     ap.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     args = ap.parse_args()
@@ -190,6 +197,8 @@ def main() -> int:
     for name, extra in CASES.items():
         if args.only and name != args.only:
             continue
+        if args.warmup_s > 0:
+            run_case(extra, args.warmup_s, profile=False)
         plain = run_case(extra, durations[name], profile=False)
         peak_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
         prof = run_case(extra, min(args.profile_s, durations[name]), profile=True)
