@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import lzma
+import os
 import shutil
 import subprocess
 
@@ -98,6 +99,8 @@ def test_initramfs_is_a_newc_archive_the_standard_tools_read(tmp_path):
     assert (out / "modules.order").read_text() == "a.ko x=1\n"
     assert (out / "lib/modules/a.ko").read_bytes() == b"\x7fELF-a" * 3
     assert (out / "bin/busybox").read_bytes() == bb.read_bytes()
+    for applet in vm.APPLETS:
+        assert os.readlink(out / "bin" / applet) == "busybox"
     listing = subprocess.run([*cpio, "-t"], input=archive, check=True, capture_output=True).stdout.decode()
     assert "dev/console" in listing.split()
 

@@ -291,7 +291,6 @@ def collect_modules(moddir: Path, config: dict[str, str], out: Path) -> list[tup
 # ------------------------------------------------------------------ initramfs
 INIT_SCRIPT = r"""#!/bin/busybox sh
 # midspan HIL guest init: modules, the host's root over 9p, the guest command.
-/bin/busybox --install -s /bin
 export PATH=/bin
 mount -t proc proc /proc
 mount -t sysfs sys /sys
@@ -337,11 +336,17 @@ def _cpio_newc(entries: list[tuple[str, int, bytes, int]]) -> bytes:
     return bytes(out)
 
 
+# The busybox applets /init uses, as symlinks in the archive: `busybox --install`
+# at boot makes ~400 of them and costs about a second under TCG.
+APPLETS = ("sh", "mount", "umount", "insmod", "mkdir", "cat", "cut", "chroot", "sync", "poweroff")
+
+
 def build_initramfs(modules: Path, order: list[tuple[str, str]], busybox: Path) -> bytes:
-    D, F, X, C = 0o040755, 0o100644, 0o100755, 0o020600
+    D, F, X, C, L = 0o040755, 0o100644, 0o100755, 0o020600, 0o120777
     entries = [(d, D, b"", 0) for d in ("bin", "dev", "proc", "sys", "host", "lib", "lib/modules")]
     entries.append(("dev/console", C, b"", (5 << 8) | 1))  # the kernel opens it before /init
     entries.append(("bin/busybox", X, busybox.read_bytes(), 0))
+    entries += [(f"bin/{a}", L, b"busybox", 0) for a in APPLETS]
     entries.append(("init", X, INIT_SCRIPT.encode(), 0))
     entries.append(("modules.order", F, "".join(f"{m} {p}\n" for m, p in order).encode(), 0))
     for m, _ in order:
@@ -351,7 +356,8 @@ def build_initramfs(modules: Path, order: list[tuple[str, str]], busybox: Path) 
 
 # ------------------------------------------------------------------- prepare
 def _recipe_hash() -> str:
-    h = hashlib.sha256(RECIPE_VERSION.encode() + INIT_SCRIPT.encode() + repr(MODULES).encode())
+    h = hashlib.sha256(RECIPE_VERSION.encode() + INIT_SCRIPT.encode() + repr(MODULES).encode()
+                       + repr(APPLETS).encode())
     return h.hexdigest()[:12]
 
 
