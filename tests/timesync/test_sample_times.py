@@ -303,3 +303,44 @@ def test_lost_and_spurious_drdy_edges_do_not_move_the_times():
     assert out[-1].phase_source is PhaseSource.DRDY
     e = errors_ns(out, run, after_s=5.0)
     assert np.sqrt(np.mean(e ** 2)) < 5_000 and np.abs(e).max() < 50_000
+
+
+def test_count_time_outside_its_drain_or_not_integer_is_refused():
+    world = World(5, host_ppm=50.0)
+    sc = SampleClock(ODR, clock_for(world, 5))
+    s = int(world.host_mono_ns(world.t0_gps_ns + 2 * NS))
+    with pytest.raises(TimeSyncError, match="t_mono_count_ns=.*outside its drain"):
+        sc.add_batch(3, s, s + 500_000, t_mono_count_ns=s - 1)
+    with pytest.raises(TimeSyncError, match="integer nanoseconds"):
+        sc.add_batch(3, s, s + 500_000, t_mono_count_ns=float(s + 100_000))
+    with pytest.raises(TimeSyncError, match="count_latch_lead_ns"):
+        SampleClock(ODR, sc.clock, count_latch_lead_ns=NS // 10)
+    assert len(sc.add_batch(3, s, s + 500_000, t_mono_count_ns=s + 100_000)) == 1
+
+
+def test_count_times_set_the_phase_from_above():
+    """Reads whose starts lag the latch by 300 us (entry latency and bytes before
+    the count at 100 kHz) but whose count read returns 20 us after it: the start
+    bound alone comes out ~300 us early, with the count times within tens of us."""
+    world = World(9, host_ppm=50.0)
+    clock = clock_for(world, 70)
+    f = ODR * 1.013
+    t_gps = world.t0_gps_ns + 3 * NS + np.rint(np.arange(7000) / f * NS).astype(np.int64)
+    t_mono = np.asarray(world.host_mono_ns(t_gps))
+    rng = np.random.default_rng(2)
+    errs = {}
+    for use_count in (False, True):
+        sc = SampleClock(ODR, clock)
+        taken, out = 0, []
+        s = int(t_mono[0]) + 50_000_000
+        while s < t_mono[-1] - NS:
+            latch = s + 300_000
+            made = int(np.searchsorted(t_mono, latch, side="right"))
+            c, e = latch + 20_000 + 25_000, latch + 2_000_000
+            out += sc.add_batch(made - taken, s, e, t_mono_count_ns=c if use_count else None)
+            taken = made
+            s += 97_000_000 + int(rng.uniform(0, NS / ODR))
+        e_us = np.concatenate([(b.t_gps_ns - t_gps[b.first_index: b.first_index + len(b)]) * 1e-3
+                               for b in out[-200:] if len(b)])
+        errs[use_count] = float(e_us.mean())
+    assert -380 < errs[False] < -250 and abs(errs[True]) < 40, errs
