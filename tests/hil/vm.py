@@ -177,8 +177,19 @@ def _depends_closure(env: dict[str, str], root_pkg: str) -> list[str]:
     return seen
 
 
-def _fetch_kernel(work: Path) -> tuple[str, Path]:
-    """Download and unpack the kernel packages into ``work/root``; return (version, modules dir)."""
+def _meta_version(apt_root: Path) -> str | None:
+    """The version of the kernel metapackage the private index offers."""
+    out = _run(["apt-cache", "show", "--no-all-versions", META_PACKAGE],
+               env=_apt_env(apt_root), timeout=60).stdout
+    m = re.search(r"^Version: (\S+)", out, re.M)
+    return m.group(1) if m else None
+
+
+def _fetch_kernel(work: Path, refused: Path | None = None) -> tuple[str, Path]:
+    """Download and unpack the kernel packages into ``work/root``; return (version, modules dir).
+
+    ``refused`` records a package version already found unsuitable (no
+    gpio-sim module): the same version is refused again without downloading."""
     for tool in ("apt-get", "apt-cache", "dpkg-deb"):
         if shutil.which(tool) is None:
             raise HilUnavailable(f"{tool} is not installed: a Debian kernel cannot be fetched here")
@@ -190,6 +201,11 @@ def _fetch_kernel(work: Path) -> tuple[str, Path]:
         raise HilUnavailable(f"apt-get update of {MIRROR} {SUITE} failed (no network to the Debian "
                              f"mirror?): {(r.stderr or r.stdout).strip()[-300:]}")
     pkgs = _depends_closure(env, META_PACKAGE)
+    offered = _meta_version(work / "apt")
+    if refused is not None and offered and refused.exists():
+        seen = json.loads(refused.read_text())
+        if seen.get("version") == offered:
+            raise HilUnavailable(seen["reason"] + " (checked before; MIDSPAN_HIL_REFRESH=1 checks again)")
     debs = work / "debs"
     debs.mkdir(exist_ok=True)
     r = _run(["apt-get", "download", "-q", *pkgs], env=env, cwd=debs, timeout=180)
@@ -397,13 +413,21 @@ def _prepare_locked(cache_dir: Path, refresh: bool, busybox: Path, t0: float) ->
         shutil.rmtree(work, ignore_errors=True)
         work.mkdir()
         try:
-            version, moddir = _fetch_kernel(work)
+            refused = cache_dir / "refused.json"
+            version, moddir = _fetch_kernel(work, None if refresh else refused)
             config = read_config(moddir / "config")
             kdir = cache_dir / f"kernel-{version}"
             tmp = cache_dir / f".kernel-{version}.tmp"
             shutil.rmtree(tmp, ignore_errors=True)
             tmp.mkdir()
-            order = collect_modules(moddir, config, tmp / "modules")
+            try:
+                order = collect_modules(moddir, config, tmp / "modules")
+            except HilUnavailable as e:
+                shutil.rmtree(tmp, ignore_errors=True)
+                # the package version offered now, so that the next run need not download it again
+                offered = _meta_version(work / "apt")
+                refused.write_text(json.dumps({"version": offered, "reason": str(e)}))
+                raise
             vmlinuz = next((p for p in (moddir / "vmlinuz", work / "root" / "boot" / f"vmlinuz-{version}")
                             if p.exists()), None)
             if vmlinuz is None:
