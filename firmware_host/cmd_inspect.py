@@ -118,7 +118,13 @@ def vertical(acc: np.ndarray) -> np.ndarray:
 def report(paths: list[str], cutoff_hz: float) -> tuple[dict, dict]:
     reports: list[FileReport] = []
     summ = summarize(paths)
-    data = collect(paths, reports)
+    try:
+        data = collect(paths, reports)
+    except (KeyError, TypeError, ValueError) as exc:
+        # a message whose payload lacks a field or has a wrong type (a damaged
+        # chunk whose CRC still holds, or a foreign file): one line, no traceback
+        raise MidspanError(f"{', '.join(paths)}: a message lacks a field or has a bad value "
+                           f"({type(exc).__name__} {exc})") from None
     fixes = Counter(data["fix_type"])
     n_fix = max(1, sum(fixes.values()))
     fixed = np.array([ft == "rtk_fixed" for ft in data["fix_type"]], dtype=bool)

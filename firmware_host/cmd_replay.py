@@ -108,7 +108,11 @@ def main(args) -> int:
     if args.lag_s is not None:
         settings.fusion = settings.fusion.with_(lag_s=args.lag_s)
     reports: list[FileReport] = []
-    items = raw_items(paths, reports)
+    try:
+        items = raw_items(paths, reports)
+    except (KeyError, TypeError, ValueError) as exc:  # as in inspect: a malformed payload
+        raise MidspanError(f"{paths[0]}: a raw message lacks a field or has a bad value "
+                           f"({type(exc).__name__} {exc})") from None
     if not items:
         raise MidspanError(f"{paths[0]}: no raw channels ({', '.join(RAW_TOPICS)}) to replay")
     range_g = float((meta.get("config") or {}).get("range_g", (meta.get("config") or {}).get("accel.range_g", 2)))
@@ -149,6 +153,13 @@ def main(args) -> int:
                 sys.stderr.write(f"\r  replay {100.0 * k / n:5.1f} %")
                 sys.stderr.flush()
         proc.finish()
+    except (KeyError, TypeError, ValueError) as exc:
+        # a raw message lacking a field or holding a wrong type: one clear line,
+        # and no half-written replay folder left behind
+        rec.close()
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise MidspanError(f"{paths[0]}: raw message {k + 1} of {n} ({topic}) cannot be replayed: "
+                           f"{type(exc).__name__} {exc}") from None
     finally:
         rec.close()
     files = sorted(tmp.glob("*.mcap"))

@@ -115,3 +115,26 @@ def test_regression_record_inside_a_chunk_with_a_length_past_2_63(recording, fol
     reps: list[FileReport] = []
     n = sum(1 for _ in iter_messages(f"{folder}/fuzzed.mcap", reports=reps))
     assert n and reps[0].damaged_chunks == 1 and not reps[0].complete
+
+
+def _rename_field(recording: bytes, old: bytes, new: bytes) -> bytes:
+    at = [o for o in mcap_record_offsets(recording) if recording[o] == 0x06][1]
+    inner = chunk_records(recording, at)
+    assert old in inner and len(old) == len(new)
+    return rechunk(recording, at, inner.replace(old, new))
+
+
+def test_regression_inspect_on_a_message_without_its_time(recording, folder):
+    # Found by fuzzing the records inside a chunk: JSON payloads lacking
+    # "t_gps_ns" (CRC right) made `midspan inspect` end in a KeyError traceback.
+    from tests.fuzz.targets import run_cli
+
+    check_inspect_cli(_rename_field(recording, b'"t_gps_ns"', b'"t_gps_nX"'), folder)
+    rc, _out, err = run_cli(["inspect", f"{folder}/fuzzed.mcap"])
+    assert rc == 2 and "lacks a field" in err and "t_gps_ns" in err
+
+
+def test_regression_replay_on_a_raw_message_without_its_time(recording, folder):
+    # Found the same way: raw payloads lacking "t_mono_ns" made `midspan
+    # replay` end in a KeyError traceback (and leave its temporary folder).
+    check_replay_cli(_rename_field(recording, b'"t_mono_ns"', b'"t_mono_nX"'), folder)
