@@ -448,6 +448,9 @@ def _prepare_locked(cache_dir: Path, refresh: bool, busybox: Path, t0: float) ->
         part = initramfs.with_suffix(".part")
         part.write_bytes(data)
         part.rename(initramfs)
+        for old in kdir.glob("initramfs-*.cpio"):  # earlier recipes
+            if old != initramfs:
+                old.unlink()
     return VmImage(version, kdir / "vmlinuz", initramfs, time.monotonic() - t0, from_cache)
 
 
