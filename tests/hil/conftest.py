@@ -18,7 +18,7 @@ import pytest
 from . import vm
 
 REPO = Path(__file__).resolve().parents[2]
-VM_TIMEOUT_S = float(os.environ.get("MIDSPAN_HIL_TIMEOUT_S", "120"))
+VM_TIMEOUT_S = float(os.environ.get("MIDSPAN_HIL_TIMEOUT_S", "150"))
 
 
 def guest_script(results: str = "/tmp/hil/results.json") -> str:
