@@ -135,10 +135,12 @@ def main(args) -> int:
             last_log[0] = log_ns  # the log time of what has no GPS time yet: as recorded
             if topic == "/imu/raw":
                 counts = schemas.imu_raw_counts(d)
+                tc = d.get("t_mono_count_ns")
                 batch = AccelBatch(int(d["t_mono_start_ns"]), int(d["t_mono_ns"]), counts,
                                    counts.astype(np.float64) * scale, bool(d["overrun"]),
                                    d.get("part", settings.part), float(d.get("odr_hz", settings.odr_hz)),
-                                   d.get("temperature_c"), int(d.get("dropped_sets", 0)))
+                                   d.get("temperature_c"), int(d.get("dropped_sets", 0)),
+                                   t_mono_count_ns=None if tc is None else int(tc))
                 proc.on_accel(batch)
             elif topic == "/gnss/raw":
                 proc.on_gnss_bytes(RawBytes(int(d["t_mono_ns"]), schemas.raw_bytes_data(d),

@@ -64,6 +64,8 @@ TOPICS: dict[str, tuple[str, str, dict, tuple[str, ...]]] = {
         {
             "t_mono_start_ns": _num("host CLOCK_MONOTONIC just before the FIFO transaction", "ns", integer=True),
             "t_mono_ns": _num("host CLOCK_MONOTONIC when the transaction returned", "ns", integer=True),
+            "t_mono_count_ns": _num("host CLOCK_MONOTONIC when the read that latched the FIFO count returned",
+                                    "ns", integer=True, nullable=True),
             "overrun": {"type": "boolean", "description": "FIFO overflowed before this read: samples were lost"},
             "part": {"type": "string", "description": "accelerometer part, adxl355 or adxl345"},
             "odr_hz": _num("configured output data rate", "Hz"),
@@ -238,6 +240,7 @@ def imu_raw(batch: Any) -> dict:
     return {
         "t_mono_start_ns": int(batch.t_mono_start_ns),
         "t_mono_ns": int(batch.t_mono_ns),
+        "t_mono_count_ns": None if getattr(batch, "t_mono_count_ns", None) is None else int(batch.t_mono_count_ns),
         "overrun": bool(batch.overrun),
         "part": str(batch.part),
         "odr_hz": float(batch.odr_hz),
