@@ -188,6 +188,9 @@ def main() -> int:
     ap.add_argument("--paper-s", type=float, default=300.0, help="simulated seconds, paper at 100 Hz")
     ap.add_argument("--wilford-s", type=float, default=200.0, help="simulated seconds, wilford at 1 kHz")
     ap.add_argument("--profile-s", type=float, default=60.0, help="simulated seconds of the profiled runs")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="plain runs per case; the figures are the run with the least CPU (a shared machine "
+                         "only ever adds time)")
     ap.add_argument("--warmup-s", type=float, default=5.0, help="simulated seconds of the warm-up run per case")
     ap.add_argument("--only", choices=sorted(CASES), help="run one case")
     ap.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
@@ -199,7 +202,8 @@ def main() -> int:
             continue
         if args.warmup_s > 0:
             run_case(extra, args.warmup_s, profile=False)
-        plain = run_case(extra, durations[name], profile=False)
+        runs = [run_case(extra, durations[name], profile=False) for _ in range(max(1, args.repeat))]
+        plain = min(runs, key=lambda r: r["summary"]["cpu_s"])
         peak_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
         prof = run_case(extra, min(args.profile_s, durations[name]), profile=True)
         s = plain["summary"]
@@ -210,6 +214,7 @@ def main() -> int:
         app_cpu = cpu * (1.0 - twins)
         r = {
             "simulated_s": dur, "wall_s": s["wall_s"], "cpu_s": cpu,
+            "cpu_s_all_runs": [r["summary"]["cpu_s"] for r in runs],
             "realtime_factor_wall": s["realtime_factor"],
             "realtime_factor_cpu": dur / cpu,
             "appliance_only_realtime_factor_cpu": dur / app_cpu if app_cpu > 0 else None,
