@@ -174,7 +174,7 @@ class SampleClock:
         self.drdy_stale_ns = int(drdy_stale_ns)
         self.refit_interval_ns = int(refit_interval_ns)
         self.latch_window_ns = int(latch_window_ns)
-        if not 0 <= count_latch_lead_ns < self._p_nom_of(odr_hz):
+        if not 0 <= count_latch_lead_ns < NS_PER_S / self.odr_hz:
             raise TimeSyncError(f"count_latch_lead_ns must be in [0, one sample period), got {count_latch_lead_ns!r}")
         self.count_latch_lead_ns = int(count_latch_lead_ns)
         self.max_hold_reads = int(max_hold_reads)
@@ -216,10 +216,6 @@ class SampleClock:
         self.ambiguous_held = 0
         self.drdy_edges = 0
         self.inconsistent = 0
-
-    @staticmethod
-    def _p_nom_of(odr_hz: float) -> float:
-        return NS_PER_S / float(odr_hz)
 
     # ------------------------------------------------------------------ DRDY
     def add_drdy(self, t_mono_ns) -> None:
