@@ -82,7 +82,9 @@ def float_campaign(tmp: Path, float_s: float, seed: int) -> bool:
 def pps_campaign(tmp: Path, loss_s: float, seed: int) -> bool:
     t0, t1 = 10.0, 10.0 + loss_s
     w0 = time.perf_counter()
-    c = run(tmp, *LOW_RATE, "--fault", f"pps_loss:{t0:g}:{t1:g}", name="pps", duration_s=t1 + 30, seed=seed)
+    # GNSS at its 10 Hz: the clock holds over on the receiver's epochs
+    c = run(tmp, "--odr-hz", "31.25", "--fault", f"pps_loss:{t0:g}:{t1:g}", name="pps", duration_s=t1 + 30,
+            seed=seed)
     wall = time.perf_counter() - w0
     ts = [m.data for m in c.messages("/timesync/state")]
     held = [d for d in ts if t0 + 5 < (d["t_gps_ns"] - DEFAULT_T0_GPS_NS) / NS < t1]
@@ -92,8 +94,11 @@ def pps_campaign(tmp: Path, loss_s: float, seed: int) -> bool:
     rep = c.fault_reported(dev, t0, t1, states=("degraded",), reason="holdover", settle_s=5)
     te = c.summary["sample_time_error_us"]
     z, rms_m, n = normalised_error(c, t0, t1)
+    # the same seed without the fault: what the fused stream is like anyway (multipath)
+    base = run(tmp, "--odr-hz", "31.25", name="pps-baseline", duration_s=t1 + 30, seed=seed)
+    z0, rms0_m, _ = normalised_error(base, t0, t1)
     loss = c.lossless()
-    return report(f"{loss_s / 60:g} min without PPS (ODR 31.25 Hz, GNSS 2 Hz; {wall:.0f} s wall)", [
+    return report(f"{loss_s / 60:g} min without PPS (ODR 31.25 Hz, GNSS 10 Hz; {wall:.0f} s wall)", [
         ("appliance kept running", c.rc == 0, f"exit {c.rc}"),
         ("nothing read is lost", not loss, "; ".join(loss) or
          f"{c.summary['samples_read']} samples read = /imu/raw, no sequence hole"),
@@ -103,7 +108,8 @@ def pps_campaign(tmp: Path, loss_s: float, seed: int) -> bool:
         ("sample times within 1 ms (docs/timesync.md)", te["max"] is not None and te["max"] < 1000,
          f"max {te['max']:.1f} us, rms {te['rms']:.1f} us over {te['samples']} samples"),
         ("relocked after", c.summary["pps_state"] == "locked", f"final {c.summary['pps_state']}"),
-        ("fused stream unharmed", z < 2.0, f"rms(error/sigma) {z:.2f}, rms error {rms_m * 1e3:.1f} mm"),
+        ("fused stream unharmed (vs the same seed without the fault)", rms_m < 1.2 * rms0_m and z < 1.2 * z0,
+         f"rms error {rms_m * 1e3:.2f} mm vs {rms0_m * 1e3:.2f} mm, rms(error/sigma) {z:.2f} vs {z0:.2f}"),
     ])
 
 
@@ -112,10 +118,14 @@ def main() -> int:
     ap.add_argument("--float-s", type=float, default=3600.0)
     ap.add_argument("--pps-s", type=float, default=600.0)
     ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--only", choices=("float", "pps"), help="run one campaign")
     a = ap.parse_args()
     with tempfile.TemporaryDirectory(prefix="midspan-faults-") as d:
-        ok = float_campaign(Path(d), a.float_s, a.seed)
-        ok = pps_campaign(Path(d), a.pps_s, a.seed) and ok
+        ok = True
+        if a.only in (None, "float"):
+            ok = float_campaign(Path(d), a.float_s, a.seed) and ok
+        if a.only in (None, "pps"):
+            ok = pps_campaign(Path(d), a.pps_s, a.seed) and ok
     print("\nall held" if ok else "\nSOME CHECKS FAILED")
     return 0 if ok else 1
 

@@ -171,7 +171,8 @@ def test_float_fixes_for_10_minutes(tmp_path):
 
 def test_pps_lost(tmp_path):
     # 10 minutes is benchmarks/fault_campaign.py; 2 minutes here keeps CI in budget
-    c = run(tmp_path, *LOW_RATE, "--fault", "pps_loss:10:130", duration_s=155)
+    # GNSS at its 10 Hz: the clock holds over on the receiver's epochs
+    c = run(tmp_path, "--odr-hz", "31.25", "--fault", "pps_loss:10:130", duration_s=155)
     _held(c, c.lossless(),
           c.fault_reported("pps", 10, 130, states=("degraded",), reason="no edge", settle_s=5),
           c.fault_reported("timesync", 10, 130, states=("degraded",), reason="holdover", settle_s=5))
