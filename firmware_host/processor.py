@@ -168,8 +168,10 @@ class Processor:
             accel3, truth = self._pending_accel.popleft()
             self._on_batch_times(bt, accel3, now)
             # scored once the sample clock has locked on a phase source (not the nominal rate)
+            # and the clock on PPS (issue 4's "once locked"; the message-time fallback
+            # before the first pulses is declared at ~100 ms sigma)
             if (truth is not None and bt.t_gps_ns is not None and len(truth) == len(bt)
-                    and bt.phase_source.value != "nominal"):
+                    and bt.phase_source.value != "nominal" and bt.clock_source.value == "pps"):
                 e_us = (bt.t_gps_ns - truth) * 1e-3
                 self.time_err_sum2 += float(np.sum(e_us * e_us))
                 self.time_err_sum += float(np.sum(e_us))
