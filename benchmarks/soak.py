@@ -73,7 +73,8 @@ from firmware_host.mcap_read import summarize  # noqa: E402
 from firmware_host.processor import Processor  # noqa: E402
 
 MB = 2**20
-_OWN_PACKAGES = ("drivers", "fusion", "timesync", "firmware_host")
+# the project's packages, and mcap: its Writer keeps a ChunkIndex per chunk until the file ends
+_OWN_PACKAGES = ("drivers", "fusion", "timesync", "firmware_host", "mcap")
 
 # verdict thresholds (see the module docstring)
 RSS_GROWTH_MAX_MB = 8.0
@@ -128,7 +129,7 @@ def container_sizes(roots: dict[str, object], depth: int = 3) -> dict[str, int]:
     """``name.attr[.attr...]`` -> length of every container the project's objects hold.
 
     Walks the attributes of project objects (drivers/fusion/timesync/
-    firmware_host classes), ``depth`` levels down, without entering
+    firmware_host classes, and mcap's writer), ``depth`` levels down, without entering
     containers; each object once. Cheap: a few hundred attributes.
     """
     out: dict[str, int] = {}
@@ -521,7 +522,8 @@ def main(argv=None) -> int:
         hours = samples[-1].sim_h
         warm = args.warmup_h if args.warmup_h is not None else default_warmup_h(hours)
         print(f"{args.analyze}: {len(samples)} samples up to {hours:.2f} simulated hours "
-              f"({samples[-1].wall_s:.0f} s wall); " + ("checking the recordings so far" if args.out else "pass --out DIR to check the recordings so far"))
+              f"({samples[-1].wall_s:.0f} s wall); "
+              + ("checking the recordings so far" if args.out else "pass --out DIR to check the recordings so far"))
         figs = report(samples, warm, every=max(1, len(samples) // 40))
         if args.out:
             figs["recordings_so_far"] = check_folder(Path(args.out))

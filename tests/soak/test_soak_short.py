@@ -83,8 +83,9 @@ def test_recordings_complete(soak):
                    "every health period; remove this marker when it is bounded")
 def test_no_appliance_container_grows(soak):
     mod, _samples, half, _rec, _extra = soak
+    # the mcap Writer's per-chunk index lives as long as its file: rotation bounds it
     grown = [g for g in mod.growing_containers(half, min_growth=CONTAINER_GROWTH_MAX)
-             if g[0].startswith(APPLIANCE_ROOTS)]
+             if g[0].startswith(APPLIANCE_ROOTS) and "._writer." not in g[0]]
     assert not grown, "growing: " + ", ".join(f"{n} {a} -> {b}" for n, a, _m, b in grown)
 
 
