@@ -66,6 +66,7 @@ def test_kill_9_at_random_moments(tmp_path):
         last_ns = max(m.log_time_ns for m in msgs)
         kill_ns = gps_to_unix_ns(DEFAULT_T0_GPS_NS + int(t_kill_s * NS), 18)
         lost_s = (kill_ns - last_ns) / NS
+        print(f"kill -9 at world {t_kill_s:.2f} s: {lost_s:.2f} s lost, {len(msgs)} messages kept")
         assert lost_s <= 2.2, f"{path.name}: killed at {t_kill_s:.2f} s, {lost_s:.2f} s lost"
         assert len(msgs) > 100
         assert _independent_count(exe, path, tmp_path) == len(msgs)
@@ -94,6 +95,7 @@ def test_sigterm_under_load(tmp_path):
     live.proc.send_signal(signal.SIGTERM)
     rc = live.wait(10)
     stop_s = time.monotonic() - t0
+    print(f"SIGTERM at 1 kHz: stopped in {stop_s:.2f} s")
     # a clean stop is a success, as for ``midspan run`` under systemd (the stepped
     # schedule returns 130 instead: see docs/faults.md)
     assert rc == 0, live.stderr()
