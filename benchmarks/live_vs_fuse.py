@@ -72,7 +72,8 @@ def run_seed(seed: int, gnss_hz: float | None, out_dir: str):
                         np.array([np.nan if f.sigma_v_m is None else f.sigma_v_m for f in fx]),
                         cs.settings_for(sc).fusion)
     t_s = t0 + np.rint(s.time_s * 1e9).astype(np.int64)
-    e = s.height_m - rig.truth_height_m(t_s)
+    same = t_s >= proc.first_fused_t_gps_ns  # the span the live stream covers
+    e = (s.height_m - rig.truth_height_m(t_s))[same]
     rig.close()
     te = np.sqrt(proc.time_err_sum2 / proc.time_err_n) if proc.time_err_n else float("nan")
     return live_rms, float(np.sqrt(np.mean(e * e))), te, proc.time_err_max

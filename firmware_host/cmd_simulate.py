@@ -213,7 +213,7 @@ def main(args) -> int:
         print_summary(summary, rec)
     if args.summary_json:
         Path(args.summary_json).write_text(json.dumps(summary, indent=2) + "\n")
-    return 130 if app.stopped_by == "signal" else 0
+    return 0  # a signal is a clean stop, as for `midspan run` under systemd
 
 
 def _progress(duration):
@@ -246,6 +246,7 @@ def summarize(proc: Processor, rig: SimRig, duration: float, wall_s: float, cpu_
         "dropped_samples": int(proc.dropped_samples),
         "samples_read": int(proc.samples_in), "samples_fused": int(proc.samples_fused),
         "samples_unsynced": int(proc.samples_unsynced),
+        "samples_overlapped": int(proc.samples_overlapped), "fusion_errors": int(proc.fusion_errors),
         "gnss_fixes": int(proc.fixes), "fusion": proc.fuser.counters,
         "nis_mean": proc.consistency(),
         "pps_state": proc.pps_state().value,

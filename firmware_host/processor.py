@@ -143,6 +143,10 @@ class Processor:
         self.cpu_s = 0.0
         # order in which raw inputs were processed, recorded with each so replay repeats it
         self.in_seq = 0
+        self._edges_rejected_seen = 0
+        self._last_fused_t_gps_ns: int | None = None
+        self.samples_overlapped = 0  # samples whose clock-corrected time fell behind the fused stream
+        self.first_fused_t_gps_ns: int | None = None
 
     # ------------------------------------------------------------------ inputs
     def on_accel(self, batch: AccelBatch, true_t_gps_ns: np.ndarray | None = None) -> None:
@@ -299,14 +303,25 @@ class Processor:
             if isinstance(it, AccelRun):
                 if self.t_ref_gps_ns is None:
                     self.t_ref_gps_ns = (int(it.t_gps_ns[0]) // NS - 1) * NS
-                t_s = (it.t_gps_ns - self.t_ref_gps_ns) * 1e-9
+                t_gps, values = it.t_gps_ns, it.values
+                if self._last_fused_t_gps_ns is not None and t_gps[0] <= self._last_fused_t_gps_ns:
+                    # the sample clock moved its phase back at a refit, so the first
+                    # samples of this run overlap the last one fused: they cannot be
+                    # fused in order; counted, not hidden (and kept in /imu/raw)
+                    keep = t_gps > self._last_fused_t_gps_ns
+                    self.samples_overlapped += int((~keep).sum())
+                    t_gps, values = t_gps[keep], values[keep]
+                    if len(t_gps) == 0:
+                        continue
+                self._last_fused_t_gps_ns = int(t_gps[-1])
+                t_s = (t_gps - self.t_ref_gps_ns) * 1e-9
                 try:
-                    _, smooth = self.fuser.push_accel(t_s, it.values)
+                    _, smooth = self.fuser.push_accel(t_s, values)
                 except FusionError as exc:
                     self.fusion_errors += 1
                     self._device("fusion", "degraded", str(exc))
                     continue
-                self.samples_fused += len(it)
+                self.samples_fused += len(t_gps)
                 if len(smooth):
                     self._publish(smooth)
             elif isinstance(it, FixItem):
@@ -323,6 +338,8 @@ class Processor:
 
     def _publish(self, s: FusedSeries) -> None:
         t_gps = self.t_ref_gps_ns + np.rint(s.time_s * 1e9).astype(np.int64)
+        if self.first_fused_t_gps_ns is None:
+            self.first_fused_t_gps_ns = int(t_gps[0])
         if self.splitter is None:
             fs = self.s.odr_hz
             self.splitter = CausalSplitter(fs, self.s.fusion.multipath_cutoff_hz)
@@ -417,9 +434,15 @@ class Processor:
     def _timesync_state(self, now: int) -> None:
         st = self.clock.status(self.now_mono_ns)
         sc = self.sample_clock.status()
-        self._device("timesync", "ok" if st.state is ClockState.LOCKED else
-                     "degraded" if st.state in (ClockState.HOLDOVER, ClockState.LOCKING) else "failed",
-                     "" if st.state is ClockState.LOCKED else f"PPS {st.state.value}",
+        rejected = self.clock.edges_rejected - self._edges_rejected_seen
+        self._edges_rejected_seen = self.clock.edges_rejected
+        state = ("ok" if st.state is ClockState.LOCKED else
+                 "degraded" if st.state in (ClockState.HOLDOVER, ClockState.LOCKING) else "failed")
+        reason = "" if st.state is ClockState.LOCKED else f"PPS {st.state.value}"
+        if rejected and state == "ok":
+            # a glitching PPS line: the clock refuses the extra edges, the line needs a look
+            state, reason = "degraded", f"{rejected} PPS edge(s) refused as glitches in the last interval"
+        self._device("timesync", state, reason, edges_rejected=self.clock.edges_rejected,
                      clock_state=st.state.value, sigma_ns=st.sigma_ns, sample_sigma_ns=sc.sigma_ns,
                      phase_source=sc.phase_source.value, gap_samples=sc.gap_samples)
         if self.rec is not None:

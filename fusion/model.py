@@ -64,12 +64,15 @@ class NoiseModel:
     reported; a reported sigma is used but never below the quality's floor, so a
     float or single fix claiming centimetres is still not treated as fixed.
     Qualities not in the table (0 invalid, 6 dead reckoning, ...) are rejected.
+    A float solution's error is correlated over minutes (its ambiguities are
+    wrong, not noisy), which a white-noise model cannot express: its floor is
+    therefore the decimetre level whatever the receiver claims.
     """
 
     sigma_by_quality_m: tuple[tuple[int, float], ...] = (
         (Q_RTK_FIXED, 0.010), (Q_RTK_FLOAT, 0.25), (Q_DGPS, 0.8), (Q_PPS, 0.8), (Q_SINGLE, 3.0))
     floor_by_quality_m: tuple[tuple[int, float], ...] = (
-        (Q_RTK_FIXED, 0.003), (Q_RTK_FLOAT, 0.10), (Q_DGPS, 0.4), (Q_PPS, 0.4), (Q_SINGLE, 1.5))
+        (Q_RTK_FIXED, 0.003), (Q_RTK_FLOAT, 0.25), (Q_DGPS, 0.4), (Q_PPS, 0.4), (Q_SINGLE, 1.5))
     default_quality: int = Q_RTK_FIXED
 
     def variance_m2(self, quality: np.ndarray | None, sigma_m: np.ndarray | None, n: int) -> np.ndarray:

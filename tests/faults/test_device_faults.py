@@ -200,8 +200,6 @@ def test_glitching_pps_line(tmp_path):
     assert c.summary["sample_time_error_us"]["max"] < 100
 
 
-@pytest.mark.xfail(strict=True, reason="gap: the time sync refuses the spurious edges (recorded in /pps "
-                   "with accepted=false) but /health neither degrades nor counts refused edges")
 def test_glitching_pps_line_is_reported_in_health(tmp_path):
     c = run(tmp_path, "--fault", "pps_glitch:10:30", duration_s=40)
     degraded = [p for p in c.health if 10 <= p.t_s < 35
