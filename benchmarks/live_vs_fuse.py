@@ -64,8 +64,12 @@ def run_seed(seed: int, gnss_hz: float | None, out_dir: str):
     a3 = np.concatenate([p[0] for p in pairs])
     ta = np.concatenate([p[1] for p in pairs])
     v = a3 @ proc.up
+    # start where the live stream starts (it waits for the clock's lock), so both
+    # initialise from the same seconds of data
+    start = ta >= proc.first_fused_t_gps_ns
+    ta, v = ta[start], v[start]
     t0 = ta[0]
-    fx = [f for f in fixes if f.fix_type.value != "none"]
+    fx = [f for f in fixes if f.fix_type.value != "none" and f.t_gps_ns >= t0]
     tg = np.array([f.t_gps_ns for f in fx], dtype=np.int64)
     s, *_ = fuse_online((ta - t0) * 1e-9, v, (tg - t0) * 1e-9, np.array([f.height_m for f in fx]),
                         np.array([f.fix_type.gga_quality for f in fx]),
@@ -76,6 +80,7 @@ def run_seed(seed: int, gnss_hz: float | None, out_dir: str):
     e = (s.height_m - rig.truth_height_m(t_s))[same]
     rig.close()
     te = np.sqrt(proc.time_err_sum2 / proc.time_err_n) if proc.time_err_n else float("nan")
+    run_seed.last = {"t_off": t_s[same], "e_off": e, "proc": proc}
     return live_rms, float(np.sqrt(np.mean(e * e))), te, proc.time_err_max
 
 

@@ -196,6 +196,14 @@ class Processor:
         if bt.t_gps_ns is None or now_gps_ns is None or len(bt) == 0:
             self.samples_unsynced += len(bt)  # kept in /imu/raw; fused once time is known
             return
+        if bt.phase_source.value == "nominal":
+            # the sample clock has no phase yet and may still assume the nominal
+            # rate: its times can be tens of ms off (a part 2 % fast drifts 20 ms/s);
+            # recorded, not fused, until it locks on FIFO read times or DRDY
+            self.samples_unsynced += len(bt)
+            if self.rec is not None:
+                self.rec.write("/imu/accel", int(bt.t_gps_ns[0]), schemas.imu_accel(bt.t_gps_ns, accel3))
+            return
         if self.rec is not None:
             self.rec.write("/imu/accel", int(bt.t_gps_ns[0]), schemas.imu_accel(bt.t_gps_ns, accel3))
         v = self._vertical(accel3)

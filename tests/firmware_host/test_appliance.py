@@ -70,7 +70,7 @@ def test_replay_with_the_recorded_config_reproduces_the_fused_state(paper, tmp_p
                 for m in iter_messages(str(p), topics=["/fusion/state"])}
 
     a, b = states(out), states(replayed)
-    assert len(a) > 3000 and a.keys() == b.keys()
+    assert len(a) > 2000 and a.keys() == b.keys()  # ~29 s of the 40 s: fusion waits for the sample clock
     assert all(a[t] == b[t] for t in a)
     # another lag re-processes: the stream differs
     other = tmp_path / "other.mcap"
