@@ -48,6 +48,8 @@ class OnlineFuser:
         self._next_boundary = np.inf
         self.late_epochs = 0
         self._innov: list[Innovations] = []
+        self._preview = None  # (t, x, P) of the next block, from the last backward pass
+        self._block_start = -np.inf
 
     # -- input ---------------------------------------------------------------
     def _check_order(self, t: np.ndarray, what: str) -> None:
@@ -164,14 +166,40 @@ class OnlineFuser:
         return FusedSeries.from_states(st.t[acc], st.x[acc], st.P[acc])
 
     def _emit(self, t_upto: float) -> FusedSeries:
-        """Smooth and publish (then forget) every node older than ``t_upto``."""
+        """Smooth and publish (then forget) every node older than ``t_upto``.
+
+        Consecutive blocks come from backward passes with horizons one block
+        apart, so the estimate would step at every block boundary (a comb at
+        1/block_s in the spectrum). Each pass therefore also keeps its estimate
+        of the next block (the preview), and a block is published as a linear
+        cross-fade from the previous pass's estimate at its start to this
+        pass's at its end: continuous, every sample about ``lag_s`` behind.
+        """
         st = self.ff.store
-        k_out = int(np.searchsorted(st.t[: st.n], t_upto, side="left")) - 1
+        n = st.n
+        k_out = int(np.searchsorted(st.t[:n], t_upto, side="left")) - 1
         if k_out < 0:
-            return FusedSeries.concat([])
-        s_x, s_P = smooth_span(st, st.n - 1, 0, k_out)
-        acc = np.nonzero(st.kind[: k_out + 1] == 0)[0]
-        out = FusedSeries.from_states(st.t[acc], s_x[acc], s_P[acc])
+            return _EMPTY
+        k_prev = min(n - 1, int(np.searchsorted(st.t[:n], t_upto + self.cfg.block_s, side="left")) - 1)
+        k_prev = max(k_prev, k_out)
+        s_x, s_P = smooth_span(st, n - 1, 0, k_prev)
+        acc = np.nonzero(st.kind[: k_prev + 1] == 0)[0]
+        em, pv = acc[acc <= k_out], acc[acc > k_out]
+        t, x, P = st.t[em], s_x[em], s_P[em]
+        if self._preview is not None and len(t):
+            pt, px, pP = self._preview
+            j = np.searchsorted(pt, t)
+            jj = np.minimum(j, len(pt) - 1)
+            have = (j < len(pt)) & (pt[jj] == t)
+            if have.any():
+                w = np.clip((t - self._block_start) / self.cfg.block_s, 0.0, 1.0)[have]
+                x = x.copy()
+                P = P.copy()
+                x[have] = (1.0 - w)[:, None] * px[jj[have]] + w[:, None] * x[have]
+                P[have] = (1.0 - w)[:, None, None] * pP[jj[have]] + w[:, None, None] * P[have]
+        out = FusedSeries.from_states(t, x, P)
+        self._preview = (st.t[pv].copy(), s_x[pv].copy(), s_P[pv].copy()) if len(pv) else None
+        self._block_start = t_upto
         self._innov.append(innovations_of(st, k_out + 1))
         st.drop(k_out + 1)
         return out

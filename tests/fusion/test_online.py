@@ -78,3 +78,19 @@ def test_late_gnss_epoch_is_counted_not_fused_out_of_place(trial):
     fz.push_accel(d.t_accel_s[:700], d.accel_mps2[:700])  # up to 6.99 s
     fz.push_gnss(d.t_gnss_s[30:40], d.height_m[30:40])  # 6.0-7.8 s: 6.0-6.8 came too late
     assert fz.counters["late_epochs"] == 5
+
+
+def test_block_boundaries_leave_no_comb_in_the_spectrum():
+    # blocks smoothed with horizons one block apart would step every block_s:
+    # lines at multiples of 1/block_s (10 Hz), right where Wilford's 10.05 Hz mode is
+    from drivers.sim.scenarios import wilford_trial
+    from fusion.model import SENSOR_MODELS
+    from fusion.spectrum import find_modes
+
+    d = wilford_trial(1, duration_s=300.0)
+    cfg = FusionConfig(sensor=SENSOR_MODELS["adxl355"])
+    s = fuse_online(d.t_accel_s, d.accel_mps2, d.t_gnss_s, d.height_m, d.quality, cfg=cfg)[0]
+    found = [m.freq_hz for m in find_modes(s.height_m, 80.0)]
+    assert found == pytest.approx(d.modes_hz, abs=0.01)
+    steps = np.abs(np.diff(s.height_m - d.truth_height_m(s.time_s)))
+    assert steps.max() < 2e-4  # no jump at a boundary: the error moves smoothly
