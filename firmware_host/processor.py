@@ -96,6 +96,9 @@ class Processor:
         self.decoder = StreamDecoder(leap_s=settings.leap_s)
         self.merger = StreamMerger(int(settings.merge_delay_s * NS))
         self.fuser = OnlineFuser(settings.fusion, causal=False)
+        from fusion.passes import warm_up
+
+        warm_up()  # compile now, not on the first FIFO read
         self.splitter: CausalSplitter | None = None
         self.window: WindowStats | None = None
         self.t_ref_gps_ns: int | None = None

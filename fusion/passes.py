@@ -111,6 +111,21 @@ class ForwardFilter:
                 "rejected_epochs": int(c[ekf.C_NREJ]), "resyncs": int(c[ekf.C_NRESYNC])}
 
 
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the filter's loops now, on a few
+    nodes, so the first real data does not wait seconds for the compiler
+    (an appliance would miss FIFO reads meanwhile)."""
+    from .config import FusionConfig
+    from .initial import InitialState
+
+    init = InitialState(np.zeros(N_STATES), np.eye(N_STATES) * 1e-4, 0.0)
+    ff = ForwardFilter(init, 0.0, 0.0, FusionConfig(), NodeStore(16))
+    t = np.array([0.01, 0.02, 0.02])
+    ff.run(t, np.array([0, 0, 1], np.int8), np.array([0.0, 0.0, 0.001]), np.zeros(3),
+           np.array([0.0, 0.0, 1e-4]), np.zeros(3))
+    smooth_span(ff.store, ff.store.n - 1, 0, ff.store.n - 1)
+
+
 def smooth_span(store: NodeStore, k_hi: int, k_lo: int, k_out: int,
                 lam: np.ndarray | None = None, Lam: np.ndarray | None = None):
     """Backward pass over nodes k_hi..k_lo; smoothed state/covariance for k_lo..k_out."""
