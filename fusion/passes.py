@@ -124,6 +124,9 @@ def warm_up() -> None:
     ff.run(t, np.array([0, 0, 1], np.int8), np.array([0.0, 0.0, 0.001]), np.zeros(3),
            np.array([0.0, 0.0, 1e-4]), np.zeros(3))
     smooth_span(ff.store, ff.store.n - 1, 0, ff.store.n - 1)
+    from .multipath import CausalSplitter
+
+    CausalSplitter(100.0).push(np.zeros(4))
 
 
 def smooth_span(store: NodeStore, k_hi: int, k_lo: int, k_out: int,
