@@ -9,6 +9,7 @@ the values cross to the processing loop through a queue, in read order.
 """
 from __future__ import annotations
 
+import gc
 import logging
 import queue
 import random
@@ -130,6 +131,11 @@ class Appliance:
         # well inside the FIFO's 32 ms at 1 kHz.
         old_switch = sys.getswitchinterval()
         sys.setswitchinterval(0.001)
+        # A full garbage collection walks every object the imports made (numpy,
+        # scipy, numba: ~100 ms here) with the GIL held; freezing what exists
+        # now keeps later collections short, so they cannot overrun the FIFO.
+        gc.collect()
+        gc.freeze()
 
         def acquisition() -> None:
             next_t = time.monotonic()
