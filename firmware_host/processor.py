@@ -95,7 +95,7 @@ class Processor:
         self.sample_clock = SampleClock(settings.odr_hz, self.clock)
         self.decoder = StreamDecoder(leap_s=settings.leap_s)
         self.merger = StreamMerger(int(settings.merge_delay_s * NS))
-        self.fuser = OnlineFuser(settings.fusion, causal=False)
+        self.fuser = OnlineFuser(settings.fusion, causal=False, keep_innovations=2000)
         from fusion.passes import warm_up
 
         warm_up()  # compile now, not on the first FIFO read

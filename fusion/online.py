@@ -30,9 +30,14 @@ class OnlineFuser:
     """``causal=False`` skips building the causal rows (the appliance publishes only the
     smoothed stream); ``push_accel`` then returns an empty causal series."""
 
-    def __init__(self, cfg: FusionConfig | None = None, causal: bool = True):
+    def __init__(self, cfg: FusionConfig | None = None, causal: bool = True,
+                 keep_innovations: int | None = None):
         self.cfg = cfg or FusionConfig()
         self.want_causal = causal
+        # None keeps every epoch's innovation (a file's report); a number keeps
+        # only that many of the newest (an appliance that runs for months)
+        self.keep_innovations = keep_innovations
+        self._innov_n = 0
         self._pend_a_t: list[np.ndarray] = []
         self._pend_a_v: list[np.ndarray] = []
         self._pend_g: list[tuple[np.ndarray, ...]] = []  # (t, h, quality, sigma) before start
@@ -200,9 +205,23 @@ class OnlineFuser:
         out = FusedSeries.from_states(t, x, P)
         self._preview = (st.t[pv].copy(), s_x[pv].copy(), s_P[pv].copy()) if len(pv) else None
         self._block_start = t_upto
-        self._innov.append(innovations_of(st, k_out + 1))
+        self._keep_innovation(innovations_of(st, k_out + 1))
         st.drop(k_out + 1)
         return out
+
+    def _keep_innovation(self, part: Innovations) -> None:
+        self._innov.append(part)
+        self._innov_n += len(part.time_s)
+        keep = self.keep_innovations
+        if keep is not None and self._innov_n > 2 * keep:
+            allv = self._concat_innovations(self._innov)
+            self._innov = [Innovations(*(getattr(allv, f)[-keep:] for f in ("time_s", "y_m", "S_m2", "code")))]
+            self._innov_n = len(self._innov[0].time_s)
+
+    @staticmethod
+    def _concat_innovations(parts: list[Innovations]) -> Innovations:
+        return Innovations(*(np.concatenate([getattr(p, f) for p in parts])
+                             for f in ("time_s", "y_m", "S_m2", "code")))
 
     def flush(self) -> FusedSeries:
         """At the end of the data: smooth and publish everything still held."""
@@ -222,8 +241,7 @@ class OnlineFuser:
         if not parts:
             e = np.empty(0)
             return Innovations(e, e, e, np.empty(0, np.int8))
-        return Innovations(*(np.concatenate([getattr(p, f) for p in parts])
-                             for f in ("time_s", "y_m", "S_m2", "code")))
+        return self._concat_innovations(parts)
 
     @property
     def state(self) -> tuple[np.ndarray, np.ndarray] | None:

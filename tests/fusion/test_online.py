@@ -99,3 +99,17 @@ def test_block_boundaries_leave_no_comb_in_the_spectrum():
     edge = np.diff(block) != 0
     steps = np.abs(np.diff(e))
     assert np.median(steps[edge]) < 2.0 * np.median(steps[~edge])
+
+
+def test_an_appliance_keeps_only_the_newest_innovations(trial):
+    d = trial
+    fz = OnlineFuser(keep_innovations=50)
+    for k in range(0, len(d.t_accel_s), 50):
+        t = d.t_accel_s[k:k + 50]
+        g = (d.t_gnss_s >= t[0]) & (d.t_gnss_s <= t[-1])
+        if g.any():
+            fz.push_gnss(d.t_gnss_s[g], d.height_m[g])
+        fz.push_accel(t, d.accel_mps2[k:k + 50])
+    inn = fz.innovations()
+    assert 50 <= len(inn.time_s) <= 100 + 20  # bounded, not every epoch of the run
+    assert inn.time_s[-1] > d.t_gnss_s[-1] - 3.0  # and the newest are the ones kept
