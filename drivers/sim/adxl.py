@@ -338,6 +338,18 @@ class SimAccel:
             self._advance(self._byte_t0 + int(round(j * self._byte_ns)))
 
 
+    # -- the bus side, common to both parts --------------------------------------
+    def i2c_write(self, data: bytes) -> None:
+        """A write: the register pointer, then values to it and the registers after."""
+        if not data:
+            return
+        self._pointer = data[0] & 0x3F
+        for j, value in enumerate(data[1:], start=1):
+            self._at_byte(j + 1)  # a register takes its value once the byte is in
+            self._write_reg(self._pointer, value)
+            self._pointer = (self._pointer + 1) & 0x3F
+
+
 class SimADXL355(SimAccel):
     """ADXL355: 96-entry axis FIFO, 20-bit data, marker and empty bits, temperature."""
 
@@ -463,15 +475,6 @@ class SimADXL355(SimAccel):
         super()._generate(t_gps_ns)
 
     # registers
-    def i2c_write(self, data: bytes) -> None:
-        if not data:
-            return
-        self._pointer = data[0] & 0x3F
-        for j, value in enumerate(data[1:], start=1):
-            self._at_byte(j + 1)  # a register takes its value once the byte is in
-            self._write_reg(self._pointer, value)
-            self._pointer = (self._pointer + 1) & 0x3F
-
     def _write_reg(self, addr: int, value: int) -> None:
         t = self._t_gps_ns
         if addr == 0x2F:
@@ -651,15 +654,6 @@ class SimADXL345(SimAccel):
                 self._ovr = True
                 self.samples_overwritten += 1
             self.fifo.append(item)
-
-    def i2c_write(self, data: bytes) -> None:
-        if not data:
-            return
-        self._pointer = data[0] & 0x3F
-        for j, value in enumerate(data[1:], start=1):
-            self._at_byte(j + 1)  # a register takes its value once the byte is in
-            self._write_reg(self._pointer, value)
-            self._pointer = (self._pointer + 1) & 0x3F
 
     def _write_reg(self, addr: int, value: int) -> None:
         t = self._t_gps_ns
