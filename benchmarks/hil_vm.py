@@ -31,7 +31,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from tests.hil import vm  # noqa: E402
-from tests.hil.conftest import guest_script  # noqa: E402
+from tests.hil.conftest import REPO, guest_script  # noqa: E402
 
 
 def main() -> int:
@@ -49,7 +49,7 @@ def main() -> int:
             print(f"HIL VM unavailable: {e}")
             return 1
         prep_s = time.monotonic() - t
-        run = vm.run_vm(img, guest_script(), Path(tmp) / "share", timeout_s=args.timeout_s)
+        run = vm.run_vm(img, guest_script(), Path(tmp) / "share", timeout_s=args.timeout_s, project=REPO)
         res_path = Path(tmp) / "share" / "results.json"
         if not res_path.exists():
             print(f"no results (qemu rc {run.returncode}):\n{run.console[-2000:]}")

@@ -460,9 +460,11 @@ def check_replay_cli(data: bytes, folder: str) -> None:
 
 
 def make_recording(folder: str, duration_s: float = 12.0) -> bytes:
-    """One small real recording: ``midspan simulate --scenario paper``."""
-    rc, _out, err = run_cli(["simulate", "--scenario", "paper", "--duration", str(duration_s),
-                             "--no-modbus", "--quiet", "--out", folder], bound_s=300)
+    """One small real recording: ``midspan simulate`` of the Wilford deck without its faults
+    (its DRDY line locks the sample clock at once, so 12 s already hold a fused stream)."""
+    rc, _out, err = run_cli(["simulate", "--scenario", "wilford", "--no-scenario-faults",
+                             "--duration", str(duration_s), "--no-modbus", "--quiet", "--out", folder],
+                            bound_s=300)
     assert rc == 0, err
     files = sorted(Path(folder).glob("*.mcap"))
     return files[0].read_bytes()

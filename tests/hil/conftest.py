@@ -27,9 +27,13 @@ def guest_script(results: str = "/tmp/hil/results.json") -> str:
     # -S: no site.py, so no .pth files and no editable-install finder (1-3 s
     # under TCG); the venv's site-packages and the repo go on the path instead.
     paths = [str(REPO), sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]]
+    repo = shlex.quote(str(REPO))
     return "\n".join([
         "set -u",
-        f"cd {shlex.quote(str(REPO))}",
+        # a checkout under /tmp is hidden by the guest's tmpfs: mount its own share there
+        f"[ -d {repo}/tests ] || {{ mkdir -p {repo} && mount -t 9p -o "
+        f"trans=virtio,version=9p2000.L,ro,cache=loose,msize=524288 project {repo}; }}",
+        f"cd {repo}",
         # The host's root is read-only in the VM: no bytecode, HOME in the tmpfs.
         "export PYTHONDONTWRITEBYTECODE=1 HOME=/tmp LC_ALL=C.UTF-8",
         f"export PYTHONPATH={shlex.quote(':'.join(dict.fromkeys(paths)))}",
@@ -52,7 +56,7 @@ def hil_image():
 @pytest.fixture(scope="session")
 def hil_run(hil_image, tmp_path_factory):
     share = tmp_path_factory.mktemp("hil-share")
-    run = vm.run_vm(hil_image, guest_script(), share, timeout_s=VM_TIMEOUT_S)
+    run = vm.run_vm(hil_image, guest_script(), share, timeout_s=VM_TIMEOUT_S, project=REPO)
     return run
 
 

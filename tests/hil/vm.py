@@ -464,7 +464,7 @@ def qemu_binary() -> str:
 
 def run_vm(image: VmImage, guest_script: str, share: Path, *, timeout_s: float = 90.0,
            boot_timeout_s: float = 45.0, boot_attempts: int = 2,
-           memory_mb: int = 1024, cpus: int = 2) -> VmRun:
+           memory_mb: int = 1024, cpus: int = 2, project: Path | None = None) -> VmRun:
     """Boot the VM; inside, ``guest_script`` runs with ``/bin/sh`` chrooted into the
     host's root (read-only), with ``share`` writable at ``/tmp/hil``.
 
@@ -481,6 +481,11 @@ def run_vm(image: VmImage, guest_script: str, share: Path, *, timeout_s: float =
            "-append", KERNEL_CMDLINE,
            "-virtfs", "local,path=/,mount_tag=hostroot,security_model=none,readonly=on,multidevs=remap",
            "-virtfs", f"local,path={share},mount_tag=share,security_model=none"]
+    if project is not None:
+        # the checkout may sit under /tmp, which the guest covers with a tmpfs:
+        # it is shared on its own too, and the guest script mounts it where it is
+        cmd += ["-virtfs", f"local,path={project},mount_tag=project,security_model=none,readonly=on,"
+                           "multidevs=remap"]
     consoles = []
     for attempt in range(1, boot_attempts + 1):
         for stale in ("guest.rc", "guest.log", "results.json"):

@@ -78,9 +78,6 @@ def test_recordings_complete(soak):
     assert figs["complete"] == figs["files"] >= 4
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason="fusion.online.OnlineFuser._innov keeps one Innovations per "
-                   "emitted step (~10/s) for ever, and Processor.consistency() concatenates all of them "
-                   "every health period; remove this marker when it is bounded")
 def test_no_appliance_container_grows(soak):
     mod, _samples, half, _rec, _extra = soak
     # the mcap Writer's per-chunk index lives as long as its file: rotation bounds it
