@@ -26,7 +26,7 @@ counts equal to what the recorder says it wrote), the containers that grew,
 and a verdict per criterion. Criteria (after warm-up, over the fitted span):
 
   memory flat     fitted RSS growth <= 8 MB and gc objects growth <= 2 %
-  CPU flat        fitted change of CPU per data-second <= 15 % of its mean
+  CPU flat        fitted rise of CPU per data-second <= 15 % of its mean
   no fd growth    fds at the end <= fds after warm-up, never more than +1
                   (+1: a sample may land between closing a file and the next)
   no thread growth  threads constant after warm-up
@@ -381,7 +381,8 @@ def analyze(samples: list[Sample], warmup_h: float) -> tuple[list[str], dict]:
         "threads_max": max(s.threads for s in post),
         "files_end": samples[-1].files, "file_mb_end": samples[-1].file_mb,
     })
-    cpu_change = abs(cpu_slope * span_c) / figs["cpu_ms_per_s_mean"]
+    # one-sided: CPU that falls (the shared machine got quieter) is no leak
+    cpu_change = max(0.0, cpu_slope * span_c) / figs["cpu_ms_per_s_mean"]
     gc_growth = gc_slope * span_h / max(1.0, gc_a + gc_slope * x[0])
     figs["cpu_fit_change"] = cpu_change
     figs["gc_fit_growth"] = gc_growth
@@ -394,7 +395,7 @@ def analyze(samples: list[Sample], warmup_h: float) -> tuple[list[str], dict]:
                         f"{post[-1].gc_objects} (fitted {gc_growth * 100:+.2f} %, limit {GC_GROWTH_MAX * 100:g} %)"),
         "flat CPU": (cpu_change <= CPU_CHANGE_MAX,
                      f"CPU per data-second {figs['cpu_ms_per_s_first']:.1f} -> {figs['cpu_ms_per_s_last']:.1f} ms "
-                     f"(first/last quarter), slope {cpu_slope:+.3f} ms/s per hour, fitted change "
+                     f"(first/last quarter), slope {cpu_slope:+.3f} ms/s per hour, fitted rise "
                      f"{cpu_change * 100:.1f} % (limit {CPU_CHANGE_MAX * 100:g} %); processor alone "
                      f"{figs['proc_ms_per_s_first']:.1f} -> {figs['proc_ms_per_s_last']:.1f} ms/s"),
         "no fd growth": (figs["fds_end"] <= figs["fds_warm"] and figs["fds_max"] <= figs["fds_warm"] + 1,
