@@ -22,6 +22,8 @@ Not thread-safe: one simulation loop drives it.
 """
 from __future__ import annotations
 
+from collections import deque
+
 import numpy as np
 
 from drivers.pps import EdgeCounters, SeqnoTracker
@@ -62,7 +64,8 @@ class SimPpsSource:
         self._global_seqno = 0
         self._pending: list[Edge] = []
         # truth: (t_gps_ns of the pulse, t_mono_ns stamped) for each delivered pulse
-        self.truth: list[tuple[int, int]] = []
+        # bounded (2 days of pulses): a soak of months must not grow with it
+        self.truth: deque[tuple[int, int]] = deque(maxlen=200_000)
         self.closed = False
 
     def _stamp(self, t_gps_ns: int) -> int:
