@@ -233,6 +233,7 @@ def backward(o_x, o_P, o_upd, o_y, o_S, o_K, o_phi, lam, Lam, k_hi, k_lo, k_out,
     """
     lt = np.empty(5)
     Lt = np.empty((5, 5))
+    PLP = np.empty((5, 5))
     C = np.empty((5, 5))
     tmp = np.empty((5, 5))
     for k in range(k_hi, k_lo - 1, -1):
@@ -243,19 +244,10 @@ def backward(o_x, o_P, o_upd, o_y, o_S, o_K, o_phi, lam, Lam, k_hi, k_lo, k_out,
                 for m in range(5):
                     s += P[j, m] * lam[m]
                 s_x[k - k_lo, j] = o_x[k, j] - s
+            _congruence(P, Lam, tmp, PLP)  # P Lam P (P is symmetric)
             for j in range(5):
                 for m in range(5):
-                    s = 0.0
-                    for q in range(5):
-                        s += P[j, q] * Lam[q, m]
-                    tmp[j, m] = s
-            for j in range(5):
-                for m in range(j, 5):
-                    s = 0.0
-                    for q in range(5):
-                        s += tmp[j, q] * P[q, m]
-                    s_P[k - k_lo, j, m] = P[j, m] - s
-                    s_P[k - k_lo, m, j] = P[j, m] - s
+                    s_P[k - k_lo, j, m] = P[j, m] - PLP[j, m]
         if o_upd[k] == 1:
             S = o_S[k]
             yS = o_y[k] / S
