@@ -123,13 +123,16 @@ class SerialReader:
         self._silent = False
         out.append(self._event("connected", f"{self.baud} baud"))
 
-    def _drop(self, out: list, why: str) -> None:
+    def _close_port(self) -> None:
         ser, self._ser = self._ser, None
         if ser is not None:
             try:
                 ser.close()
             except (serial.SerialException, OSError):
-                pass
+                pass  # a vanished port cannot be closed cleanly; it is gone either way
+
+    def _drop(self, out: list, why: str) -> None:
+        self._close_port()
         self.counters.disconnects += 1
         self.counters.last_error = why
         self._next_open_ns = self._clock() + int(self._delay_s * 1e9)
@@ -138,12 +141,7 @@ class SerialReader:
     def close(self) -> None:
         """Idempotent; a closed reader's poll does nothing."""
         self._closed = True
-        ser, self._ser = self._ser, None
-        if ser is not None:
-            try:
-                ser.close()
-            except (serial.SerialException, OSError):
-                pass
+        self._close_port()
 
     def __enter__(self) -> "SerialReader":
         return self

@@ -338,6 +338,13 @@ class SimAccel:
             self._advance(self._byte_t0 + int(round(j * self._byte_ns)))
 
 
+    def _reset_registers(self, t_gps_ns: int) -> None:
+        """Power-on or soft reset: the conversion run ends, registers take their reset values."""
+        self._end_run(t_gps_ns)
+        self.regs = bytearray(0x40)
+        for addr, value in self.regmap.reset_values().items():
+            self.regs[addr] = value
+
     # -- the bus side, common to both parts --------------------------------------
     def i2c_write(self, data: bytes) -> None:
         """A write: the register pointer, then values to it and the registers after."""
@@ -367,10 +374,7 @@ class SimADXL355(SimAccel):
         super().__init__(world, address, **kw)
 
     def _power_on_reset(self, t_gps_ns: int) -> None:
-        self._end_run(t_gps_ns)
-        self.regs = bytearray(0x40)
-        for addr, value in self.regmap.reset_values().items():
-            self.regs[addr] = value
+        self._reset_registers(t_gps_ns)
         self.fifo: deque = deque()  # entries (3 bytes, axis 0-2, sample record)
         self._staged: deque = deque()  # (entry time, entry) not yet written
         self._latest = bytes(9)
@@ -612,10 +616,7 @@ class SimADXL345(SimAccel):
         super().__init__(world, address, **kw)
 
     def _power_on_reset(self, t_gps_ns: int) -> None:
-        self._end_run(t_gps_ns)
-        self.regs = bytearray(0x40)
-        for addr, value in self.regmap.reset_values().items():
-            self.regs[addr] = value
+        self._reset_registers(t_gps_ns)
         self.fifo: deque = deque()  # (6 bytes, sample record)
         self._latest = bytes(6)
         self._ovr = False
