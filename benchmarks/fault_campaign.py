@@ -30,19 +30,6 @@ from tests.faults.campaign import LOW_RATE, run  # noqa: E402
 NS = 1_000_000_000
 
 
-def normalised_error(c, t0_s: float, t1_s: float) -> tuple[float, float, int]:
-    """(rms(error/sigma), rms error m, n) of the fused stream over [t0_s, t1_s)."""
-    truth = {m.data["t_gps_ns"]: m.data["height_m"] for m in c.messages("/sim/truth")}
-    z, e = [], []
-    for m in c.messages("/fusion/state"):
-        t = (m.data["t_gps_ns"] - DEFAULT_T0_GPS_NS) / NS
-        if t0_s <= t < t1_s and m.data["t_gps_ns"] in truth:
-            err = m.data["height_m"] - truth[m.data["t_gps_ns"]]
-            z.append(err / m.data["sigma_m"])
-            e.append(err)
-    return float(np.sqrt(np.mean(np.square(z)))), float(np.sqrt(np.mean(np.square(e)))), len(z)
-
-
 def report(name: str, checks: list[tuple[str, bool, str]]) -> bool:
     print(f"\n== {name}")
     for what, ok, detail in checks:
@@ -56,7 +43,7 @@ def float_campaign(tmp: Path, float_s: float, seed: int) -> bool:
     c = run(tmp, *LOW_RATE, "--fault", f"gnss_float:{t0:g}:{t1:g}", name="float",
             duration_s=t1 + 30, seed=seed)
     wall = time.perf_counter() - w0
-    z, rms_m, n = normalised_error(c, t0 + 20, t1)
+    z, rms_m, n = c.normalised_error(t0 + 20, t1)
     fus = [p.devices["fusion"] for p in c.health if t0 + 20 < p.t_s < t1 and "fusion" in p.devices]
     nis = np.array([d.get("nis", np.nan) for d in fus])
     degraded = sum(d["state"] != "ok" for d in fus)
@@ -93,10 +80,10 @@ def pps_campaign(tmp: Path, loss_s: float, seed: int) -> bool:
     dev = "timesync" if any("timesync" in p.devices for p in c.health) else "pps"
     rep = c.fault_reported(dev, t0, t1, states=("degraded",), reason="holdover", settle_s=5)
     te = c.summary["sample_time_error_us"]
-    z, rms_m, n = normalised_error(c, t0, t1)
+    z, rms_m, n = c.normalised_error(t0, t1)
     # the same seed without the fault: what the fused stream is like anyway (multipath)
     base = run(tmp, "--odr-hz", "31.25", name="pps-baseline", duration_s=t1 + 30, seed=seed)
-    z0, rms0_m, _ = normalised_error(base, t0, t1)
+    z0, rms0_m, _ = base.normalised_error(t0, t1)
     loss = c.lossless()
     return report(f"{loss_s / 60:g} min without PPS (ODR 31.25 Hz, GNSS 10 Hz; {wall:.0f} s wall)", [
         ("appliance kept running", c.rc == 0, f"exit {c.rc}"),

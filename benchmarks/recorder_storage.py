@@ -9,9 +9,11 @@ every second of data, as on the box), then extrapolates to 24 h:
   datasheet noise (22.5 ug/sqrt(Hz), ODR/4 bandwidth);
 * ``/gnss/raw``: real UBX frames from pyubx2 at 10 Hz (NAV-PVT + NAV-HPPOSLLH,
   TIM-TP at 1 Hz), with moving times and mm-level height noise;
-* ``/gnss/fix`` at 10 Hz, ``/fusion/state`` at ACCEL_HZ (one message per
-  epoch), ``/pps``, ``/timesync/state``, ``/fusion/modes``, ``/health`` at 1 Hz;
-* ``/sim/truth`` at ACCEL_HZ is simulation only and reported apart.
+* ``/gnss/fix`` at 10 Hz; ``/fusion/state`` at ACCEL_HZ as the appliance
+  writes it (equal-length arrays, one message per 0.1 s run the live smoother
+  publishes); ``/pps``, ``/timesync/state``, ``/fusion/modes``, ``/health``
+  at 1 Hz;
+* ``/sim/truth`` at ACCEL_HZ (arrays too) is simulation only and reported apart.
 
 What a topic costs is measured by leaving it out: the all-topics recording
 minus the recording of all the others (its compressed share of the common
@@ -82,6 +84,7 @@ def messages(seconds: int, accel_hz: float, gnss: list, topics: set[str]):
     n_acc = int(seconds * accel_hz)
     gi = 0
     dt_ns = int(NS / accel_hz)
+    block = max(1, int(round(0.1 * accel_hz)))  # samples per published run of the live smoother
     for start in range(0, n_acc, fifo):
         idx = np.arange(start, min(start + fifo, n_acc))
         t_s = idx / accel_hz
@@ -98,17 +101,22 @@ def messages(seconds: int, accel_hz: float, gnss: list, topics: set[str]):
                 yield mono, "/imu/raw", int(t_gps[0]), schemas.imu_raw(batch)
             if "/imu/accel" in topics:
                 yield mono, "/imu/accel", int(t_gps[0]), schemas.imu_accel(t_gps, batch.accel_mps2)
-        for j, tg in enumerate(t_gps):
-            i = start + j
-            m = mono - (len(idx) - 1 - j) * dt_ns
-            disp = -(vib_mps2[j] / (2 * np.pi * 1.7) ** 2)
+        disp_all = -(vib_mps2 / (2 * np.pi * 1.7) ** 2)
+        nidx = len(idx)
+        # the live smoother publishes runs of ~0.1 s: one message per run
+        for run in np.split(np.arange(nidx), np.flatnonzero(np.diff(idx // block)) + 1):
+            m = mono - (nidx - 1 - int(run[-1])) * dt_ns
+            tg_run, d = t_gps[run], disp_all[run]
             if "/fusion/state" in topics:
-                yield m, "/fusion/state", int(tg), schemas.fusion_state(
-                    int(tg), 51.234 + disp + 1e-4 * rng.standard_normal(), 0.0021 + 1e-5 * rng.standard_normal(),
-                    disp + 1e-4 * rng.standard_normal(), 0.02 * math.cos(2 * math.pi * 1.7 * t_s[j]),
-                    1.2e-3 + 1e-7 * i / accel_hz, 1.0003 + 1e-9 * i)
+                yield m, "/fusion/state", int(tg_run[0]), schemas.fusion_state(
+                    tg_run, 51.234 + d + 1e-4 * rng.standard_normal(len(run)),
+                    0.0021 + 1e-5 * rng.standard_normal(len(run)), d + 1e-4 * rng.standard_normal(len(run)),
+                    0.02 * np.cos(2 * np.pi * 1.7 * t_s[run]), 1.2e-3 + 1e-7 * idx[run] / accel_hz,
+                    1.0003 + 1e-9 * idx[run], long_period_m=1e-4 * rng.standard_normal(len(run)))
             if "/sim/truth" in topics:
-                yield m, "/sim/truth", int(tg), schemas.sim_truth(int(tg), 51.234 + disp, dynamic_m=float(disp))
+                yield m, "/sim/truth", int(tg_run[0]), schemas.sim_truth(tg_run, 51.234 + d, dynamic_m=d)
+        for j, tg in enumerate(t_gps):
+            m = mono - (len(idx) - 1 - j) * dt_ns
             while gi < len(gnss) and gnss[gi][0] <= tg:
                 tgg, data, h = gnss[gi]
                 if "/gnss/raw" in topics:

@@ -48,12 +48,12 @@ def collect(paths: list[str], reports: list[FileReport]) -> dict:
     for m in iter_messages(paths, topics=TOPICS, reports=reports):
         d = m.data
         if m.topic == "/fusion/state":
-            fus["t"].append(d["t_gps_ns"])
-            fus["height"].append(d["height_m"])
-            fus["dynamic"].append(d.get("dynamic_m"))
-            fus["sigma"].append(d.get("sigma_m"))
-            fus["bias"].append(d.get("bias_mps2"))
-            fus["scale"].append(d.get("scale"))
+            n = len(d["t_gps_ns"])
+            fus["t"].extend(d["t_gps_ns"])
+            fus["height"].extend(d["height_m"])
+            for key, field in (("dynamic", "dynamic_m"), ("sigma", "sigma_m"), ("bias", "bias_mps2"),
+                               ("scale", "scale")):
+                fus[key].extend(d.get(field) or [None] * n)
         elif m.topic == "/gnss/fix":
             fix_t.append(d["t_gps_ns"])
             fix_h.append(d["height_m"])
@@ -73,8 +73,8 @@ def collect(paths: list[str], reports: list[FileReport]) -> dict:
             health_states[d.get("state", "?")] += 1
             dropped = max(dropped, int(d.get("dropped_samples") or 0))
         elif m.topic == "/sim/truth":
-            truth_t.append(d["t_gps_ns"])
-            truth_h.append(d["height_m"])
+            truth_t.extend(d["t_gps_ns"])
+            truth_h.extend(d["height_m"])
     f = lambda x: np.asarray([np.nan if v is None else v for v in x], dtype=float)  # noqa: E731
     return {
         "fus_t": np.asarray(fus["t"], dtype=np.int64), "fus_h": f(fus["height"]), "fus_dyn": f(fus["dynamic"]),
@@ -83,7 +83,7 @@ def collect(paths: list[str], reports: list[FileReport]) -> dict:
         "acc_t": np.asarray(acc_t, dtype=np.int64), "acc": np.asarray(acc_xyz, dtype=float).reshape(-1, 3),
         "ts_locked": ts_locked, "ts_sigma": ts_sigma, "ts_drift": ts_drift, "ts_odr": ts_odr,
         "truth_t": np.asarray(truth_t, dtype=np.int64), "truth_h": f(truth_h),
-        "health": dict(health_states), "dropped": dropped,
+        "health": dict(health_states), "dropped": dropped
     }
 
 
@@ -132,7 +132,8 @@ def report(paths: list[str], cutoff_hz: float) -> tuple[dict, dict]:
         "files": [{"path": r.path, "complete": r.complete, "cut": r.error or None, "messages": r.messages}
                   for r in reports],
         "duration_s": summ.duration_s,
-        "topics": {t: {"count": s.count, "rate_hz": round(s.rate_hz, 3), "missing": s.missing}
+        "topics": {t: {"count": s.count, "rate_hz": round(s.rate_hz, 3), "missing": s.missing,
+                       **_sample_counts(t, data)}
                    for t, s in sorted(summ.topics.items())},
         "accel_gaps": gaps(data["acc_t"]),
         "fusion_gaps": gaps(data["fus_t"]),
@@ -163,14 +164,31 @@ def report(paths: list[str], cutoff_hz: float) -> tuple[dict, dict]:
     return out, {**data, "acc_v": acc_v}
 
 
+_SAMPLE_TIMES = {"/imu/accel": "acc_t", "/fusion/state": "fus_t", "/sim/truth": "truth_t"}
+
+
+def _sample_counts(topic: str, data: dict) -> dict:
+    """Samples of a topic of equal-length arrays, and their rate over their GPS times."""
+    key = _SAMPLE_TIMES.get(topic)
+    if key is None:
+        return {}
+    t = data[key]
+    span_s = (int(t.max()) - int(t.min())) / NS if len(t) > 1 else 0.0
+    return {"samples": len(t), "sample_rate_hz": round((len(t) - 1) / span_s, 3) if span_s > 0 else None}
+
+
 def print_report(r: dict) -> None:
     print(f"recording: {len(r['files'])} file(s), {r['duration_s']:.1f} s")
     for f in r["files"]:
         state = "complete" if f["complete"] else f"cut off, read up to the cut ({f['cut']})"
         print(f"  {f['path']}: {f['messages']} messages, {state}")
-    print(f"{'topic':<18}{'messages':>10}{'rate Hz':>10}{'missing':>9}")
+    print(f"{'topic':<18}{'messages':>10}{'rate Hz':>10}{'missing':>9}{'samples':>10}{'rate Hz':>10}")
     for t, s in r["topics"].items():
-        print(f"{t:<18}{s['count']:>10}{s['rate_hz']:>10.2f}{s['missing']:>9}")
+        extra = ""
+        if "samples" in s:
+            rate = s["sample_rate_hz"]
+            extra = f"{s['samples']:>10}" + (f"{rate:>10.2f}" if rate is not None else f"{'-':>10}")
+        print(f"{t:<18}{s['count']:>10}{s['rate_hz']:>10.2f}{s['missing']:>9}{extra}")
     g = r["accel_gaps"]
     print(f"accelerometer gaps: {g['count']} ({g['missing_samples']} samples, longest {g['longest_s']:.3f} s); "
           f"dropped samples reported: {r['dropped_samples']}")

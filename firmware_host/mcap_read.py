@@ -240,6 +240,31 @@ def iter_messages(paths: str | os.PathLike | Iterable[str | os.PathLike], *,
         yield item[3]
 
 
+def rows(data: dict) -> list[dict]:
+    """The per-sample rows of one payload of equal-length arrays.
+
+    ``/imu/accel``, ``/fusion/state`` and ``/sim/truth`` carry one array per
+    field, one element per sample (``t_gps_ns`` gives the length); each row
+    is a dict of that sample's values, with the message's scalar fields
+    repeated. A payload without a ``t_gps_ns`` array is one row as it is.
+    """
+    t = data.get("t_gps_ns")
+    if not isinstance(t, list):
+        return [data]
+    n = len(t)
+    cols = {k: v for k, v in data.items() if isinstance(v, list) and len(v) == n}
+    scalars = {k: v for k, v in data.items() if k not in cols}
+    keys = list(cols)
+    return [dict(scalars, **dict(zip(keys, vals))) for vals in zip(*cols.values())]
+
+
+def iter_rows(paths: str | os.PathLike | Iterable[str | os.PathLike], topic: str,
+              **kw) -> Iterator[dict]:
+    """Per-sample rows of one topic (see :func:`rows`), in log-time order of their messages."""
+    for m in iter_messages(paths, topics=[topic], **kw):
+        yield from rows(m.data)
+
+
 def expand_paths(paths: str | os.PathLike | Iterable[str | os.PathLike]) -> list[str]:
     """Files as given; a folder stands for its ``*.mcap`` files in name order."""
     if isinstance(paths, (str, os.PathLike)):

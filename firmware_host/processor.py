@@ -370,13 +370,12 @@ class Processor:
             self.dyn_err_sum2 += float(np.sum(de * de))
             self.dyn_n += len(de)
         if self.rec is not None:
-            for i in range(len(s)):
-                tg = int(t_gps[i])
-                self.rec.write("/fusion/state", tg, schemas.fusion_state(
-                    tg, float(s.height_m[i]), float(s.sigma_m[i]), float(dyn[i]), float(s.vel_mps[i]),
-                    float(s.bias_mps2[i]), 1.0 + float(s.scale[i]), long_period_m=float(long[i])))
-                if truth is not None:
-                    self.rec.write("/sim/truth", tg, schemas.sim_truth(tg, float(truth[i])))
+            t0 = int(t_gps[0])
+            self.rec.write("/fusion/state", t0, schemas.fusion_state(
+                t_gps, s.height_m, s.sigma_m, dyn, s.vel_mps, s.bias_mps2, 1.0 + s.scale,
+                long_period_m=long))
+            if truth is not None:
+                self.rec.write("/sim/truth", t0, schemas.sim_truth(t_gps, truth))
         self.last_row = {"t_gps_ns": int(t_gps[-1]), "height_m": float(s.height_m[-1]),
                          "dynamic_m": float(dyn[-1]), "long_period_m": float(long[-1]),
                          "vel_mps": float(s.vel_mps[-1]), "bias_mps2": float(s.bias_mps2[-1]),

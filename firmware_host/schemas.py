@@ -6,14 +6,19 @@ Every message is a JSON object whose schema is in the file (schema encoding
 can decode and plot it without this code. Field names carry their unit and
 timebase. Two shapes are used:
 
-* one value per field per message (``/fusion/state``, ``/gnss/fix``,
-  ``/sim/truth``, ...): each field is directly a time series in Foxglove;
-* equal-length arrays per message for the 100 Hz-1 kHz sample streams that
-  arrive in FIFO batches (``/imu/accel``): one message per FIFO read keeps
-  the MCAP per-message overhead (record header + 16-byte index entry) off
-  every sample, which is what keeps a day under 1 GB (see
-  ``benchmarks/recorder_storage.py``). Foxglove plots them with a slice
-  path such as ``/imu/accel.accel_z_mps2[:]``.
+* one value per field per message (``/gnss/fix``, ``/timesync/state``,
+  ``/health``, ...): each field is directly a time series in Foxglove;
+* equal-length arrays per message for the 100 Hz-1 kHz sample streams
+  (``/imu/accel``: one message per FIFO read; ``/fusion/state`` and
+  ``/sim/truth``: one message per run of samples the live smoother
+  publishes, ~10 a second): this keeps the MCAP per-message overhead
+  (record header + 16-byte index entry, and the writer's per-message CPU)
+  off every sample, which is what keeps a day under 1 GB (see
+  ``benchmarks/recorder_storage.py``) and the appliance fast (see
+  ``docs/performance.md``). Foxglove plots them as time series in a Plot
+  panel with the x-axis set to the message path ``.t_gps_ns[:]`` of the
+  topic and y to e.g. ``/fusion/state.height_m[:]`` (time range "All");
+  ``firmware_host.mcap_read.rows`` turns a message back into per-sample rows.
 
 The raw channels (``/imu/raw``, ``/gnss/raw``, ``/pps``) are lossless: the
 register counts as JSON integers, the receiver bytes in base64, the edges with
@@ -143,17 +148,18 @@ TOPICS: dict[str, tuple[str, str, dict, tuple[str, ...]]] = {
         ("t_gps_ns",),
     ),
     "/fusion/state": (
-        "midspan.fusion.State", "Fused vertical state, one epoch",
+        "midspan.fusion.State", "Fused vertical state, one run of samples (equal-length arrays)",
         {
-            "t_gps_ns": _T_GPS,
-            "height_m": _num("fused ellipsoidal height", "m"),
-            "sigma_m": _num("1-sigma of height_m", "m"),
-            "dynamic_m": _num("dynamic displacement (height minus its slow part)", "m"),
-            "vel_mps": _num("vertical velocity, up", "m/s"),
-            "bias_mps2": _num("estimated accelerometer bias", "m/s^2"),
-            "scale": _num("estimated accelerometer scale factor", "1"),
-            "lag_s": _num("smoother lag of this estimate", "s", nullable=True),
-            "nis": _num("normalised innovation squared of the last GNSS update", nullable=True),
+            "t_gps_ns": _arr(_num("sample time", "ns", integer=True), "GPS time of each fused sample [ns]"),
+            "height_m": _arr(_num("height", nullable=True), "fused ellipsoidal height [m]"),
+            "sigma_m": _arr(_num("sigma", nullable=True), "1-sigma of height_m [m]"),
+            "dynamic_m": _arr(_num("dynamic", nullable=True),
+                              "dynamic displacement (height minus its slow part) [m]"),
+            "long_period_m": _arr(_num("long-period", nullable=True),
+                                  "slow part of the height (multipath and long-period motion) [m]"),
+            "vel_mps": _arr(_num("velocity", nullable=True), "vertical velocity, up [m/s]"),
+            "bias_mps2": _arr(_num("bias", nullable=True), "estimated accelerometer bias [m/s^2]"),
+            "scale": _arr(_num("scale", nullable=True), "estimated accelerometer scale factor [1]"),
         },
         ("t_gps_ns", "height_m", "sigma_m", "dynamic_m", "vel_mps", "bias_mps2", "scale"),
     ),
@@ -182,13 +188,11 @@ TOPICS: dict[str, tuple[str, str, dict, tuple[str, ...]]] = {
         ("t_gps_ns", "state"),
     ),
     "/sim/truth": (
-        "midspan.sim.Truth", "Simulated true motion",
+        "midspan.sim.Truth", "Simulated true motion, one run of samples (equal-length arrays)",
         {
-            "t_gps_ns": _T_GPS,
-            "height_m": _num("true ellipsoidal height", "m"),
-            "dynamic_m": _num("true dynamic displacement", "m", nullable=True),
-            "vel_mps": _num("true vertical velocity", "m/s", nullable=True),
-            "accel_mps2": _num("true vertical acceleration", "m/s^2", nullable=True),
+            "t_gps_ns": _arr(_num("sample time", "ns", integer=True), "GPS time of each sample [ns]"),
+            "height_m": _arr(_num("height", nullable=True), "true ellipsoidal height [m]"),
+            "dynamic_m": _arr(_num("dynamic", nullable=True), "true dynamic displacement [m]"),
         },
         ("t_gps_ns", "height_m"),
     ),
@@ -308,122 +312,55 @@ def pps(edge: Any, t_gps_ns: int | None = None) -> dict:
             "line_seqno": int(edge.line_seqno), "rising": bool(edge.rising)}
 
 
-class _Encoded(dict):
-    """A payload dict that carries its own JSON, made when it was built.
+# Resolution of the extra float fields the per-sample builders accept, by the
+# unit their name ends in; other extra fields keep 9 decimals.
+_EXTRA_RES = (("_mps2", _RES["mps2"]), ("_mps", _RES["mps"]), ("_m", _RES["m"]), ("_s", 6))
 
-    The per-sample topics (``/fusion/state``, ``/sim/truth``) are written
-    hundreds to thousands of times a second with one fixed shape; their
-    builders format the JSON with one template (the same bytes the encoder
-    would write: ``float.__repr__`` for floats, as ``json`` uses) instead of
-    walking the dict again. Any change to the dict drops the cached JSON, so
-    ``encode`` then falls back to the encoder.
+
+def _samples(t_gps_ns: Any, fields: Sequence[tuple[str, Any, int]], extra: Mapping[str, Any]) -> dict:
+    """Equal-length arrays for one run of samples: ``t_gps_ns`` and each field.
+
+    A scalar value stands for the same value at every sample (so a scalar
+    ``t_gps_ns`` makes a run of one). NaN and infinities become null.
     """
-
-    __slots__ = ("json",)
-
-    def __setitem__(self, k, v):
-        self.json = None
-        dict.__setitem__(self, k, v)
-
-    def __delitem__(self, k):
-        self.json = None
-        dict.__delitem__(self, k)
-
-    def __ior__(self, other):
-        self.json = None
-        return dict.__ior__(self, other)
-
-    def update(self, *a, **kw):
-        self.json = None
-        dict.update(self, *a, **kw)
-
-    def setdefault(self, k, default=None):
-        self.json = None
-        return dict.setdefault(self, k, default)
-
-    def pop(self, *a):
-        self.json = None
-        return dict.pop(self, *a)
-
-    def popitem(self):
-        self.json = None
-        return dict.popitem(self)
-
-    def clear(self):
-        self.json = None
-        dict.clear(self)
-
-
-_KEY_JSON: dict[str, str] = {}
-
-
-def _key_json(k: Any) -> str | None:
-    """``"key":`` as the encoder writes it (None: not a str key, leave it to the encoder)."""
-    if type(k) is not str:
-        return None
-    j = _KEY_JSON.get(k)
-    if j is None:
-        j = _KEY_JSON[k] = json.dumps(k) + ":"
-    return j
-
-
-def _with_extra(head: str, extra: dict) -> str | None:
-    """The template's fields plus extra fields of plain finite float / int type, else None."""
-    parts = [head]
+    t = np.atleast_1d(np.asarray(t_gps_ns, dtype=np.int64)).reshape(-1)
+    n = len(t)
+    out: dict = {"t_gps_ns": t.tolist()}
+    items = list(fields)
     for k, v in extra.items():
-        kj = _key_json(k)
-        tv = type(v)
-        if kj is None:
-            return None
-        if tv is float:
-            if v - v != 0.0:  # NaN or infinite: the encoder's fallback writes null
-                return None
-            parts.append("," + kj + float.__repr__(v))
-        elif tv is int:
-            parts.append("," + kj + int.__repr__(v))
-        elif v is None:
-            parts.append("," + kj + "null")
-        else:
-            return None
-    return "".join(parts)
+        if v is None or isinstance(v, (str, bool)):
+            out[k] = v
+            continue
+        digits = next((d for suffix, d in _EXTRA_RES if k.endswith(suffix)), 9)
+        items.append((k, v, digits))
+    for k, v, digits in items:
+        a = np.asarray(v, dtype=np.float64)
+        if a.ndim == 0:
+            a = np.full(n, float(a))
+        elif a.shape != (n,):
+            raise ValueError(f"{k}: {a.shape[0] if a.ndim == 1 else a.shape} values for {n} sample times")
+        out[k] = _ra(a, digits)
+    return out
 
 
-_FS_KEYS = ("t_gps_ns", "height_m", "sigma_m", "dynamic_m", "vel_mps", "bias_mps2", "scale")
-_FS_TEMPLATE = ('{"t_gps_ns":%d,"height_m":%r,"sigma_m":%r,"dynamic_m":%r,'
-                '"vel_mps":%r,"bias_mps2":%r,"scale":%r')
-_ST_TEMPLATE = '{"t_gps_ns":%d,"height_m":%r'
+def fusion_state(t_gps_ns: Any, height_m: Any, sigma_m: Any, dynamic_m: Any,
+                 vel_mps: Any, bias_mps2: Any, scale: Any, **extra: Any) -> dict:
+    """``/fusion/state`` for one run of fused samples (equal-length arrays).
 
-
-def fusion_state(t_gps_ns: int, height_m: float, sigma_m: float, dynamic_m: float,
-                 vel_mps: float, bias_mps2: float, scale: float, **extra: Any) -> dict:
-    """``/fusion/state`` for one epoch (extra fields are kept as given)."""
+    Extra fields are arrays (or scalars) of floats too, rounded by the unit
+    their name ends in (``_m``, ``_mps``, ``_mps2``, ``_s``); ``None`` and
+    strings are kept as given.
+    """
     m = _RES["m"]
-    vals = (int(t_gps_ns), _r(height_m, m), _r(sigma_m, m), _r(dynamic_m, m),
-            _r(vel_mps, _RES["mps"]), _r(bias_mps2, _RES["mps2"]), _r(scale, _RES["scale"]))
-    out = _Encoded(zip(_FS_KEYS, vals))
-    js = None
-    if None not in vals:
-        js = _FS_TEMPLATE % vals
-        if extra:  # (extra cannot replace a field: they are all named parameters)
-            dict.update(out, extra)
-            js = _with_extra(js, extra)
-    elif extra:
-        dict.update(out, extra)
-    out.json = None if js is None else (js + "}").encode()
-    return out
+    return _samples(t_gps_ns, (("height_m", height_m, m), ("sigma_m", sigma_m, m),
+                               ("dynamic_m", dynamic_m, m), ("vel_mps", vel_mps, _RES["mps"]),
+                               ("bias_mps2", bias_mps2, _RES["mps2"]), ("scale", scale, _RES["scale"])),
+                    extra)
 
 
-def sim_truth(t_gps_ns: int, height_m: float, **extra: Any) -> dict:
-    t, h = int(t_gps_ns), _r(height_m, _RES["m"])
-    out = _Encoded(t_gps_ns=t, height_m=h)
-    js = None if h is None else _ST_TEMPLATE % (t, h)
-    if extra:
-        ex = {k: (_r(v, _RES["m"]) if isinstance(v, float) else v) for k, v in extra.items()}
-        dict.update(out, ex)
-        if js is not None:
-            js = _with_extra(js, ex)
-    out.json = None if js is None else (js + "}").encode()
-    return out
+def sim_truth(t_gps_ns: Any, height_m: Any, **extra: Any) -> dict:
+    """``/sim/truth`` for one run of samples (equal-length arrays, as ``fusion_state``)."""
+    return _samples(t_gps_ns, (("height_m", height_m, _RES["m"]),), extra)
 
 
 _ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
@@ -431,8 +368,6 @@ _ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
 
 def encode(payload: Mapping) -> bytes:
     """Compact JSON; NaN and infinities (not JSON) become null, numpy values plain."""
-    if type(payload) is _Encoded and payload.json is not None:
-        return payload.json
     try:
         return _ENCODER.encode(payload).encode()
     except (ValueError, TypeError):

@@ -16,7 +16,7 @@ import numpy as np
 
 from drivers.sim.world import DEFAULT_T0_GPS_NS
 from firmware_host.cli import main
-from firmware_host.mcap_read import RecordingSummary, iter_messages, summarize
+from firmware_host.mcap_read import RecordingSummary, iter_messages, iter_rows, summarize
 from firmware_host.schemas import imu_raw_counts
 
 NS = 1_000_000_000
@@ -48,6 +48,24 @@ class Campaign:
     def messages(self, topic: str) -> list:
         return list(iter_messages(str(self.out), topics=[topic]))
 
+    def rows(self, topic: str) -> list[dict]:
+        """Per-sample rows of a topic of equal-length arrays (``/fusion/state``, ``/sim/truth``)."""
+        return list(iter_rows(str(self.out), topic))
+
+    def normalised_error(self, t0_s: float, t1_s: float) -> tuple[float, float, int]:
+        """(rms((fused - truth) / sigma), rms error [m], samples) over [t0_s, t1_s) of world time.
+
+        The first is about 1 when the fused sigma tells the truth."""
+        truth = {r["t_gps_ns"]: r["height_m"] for r in self.rows("/sim/truth")}
+        z, e = [], []
+        for r in self.rows("/fusion/state"):
+            t = (r["t_gps_ns"] - DEFAULT_T0_GPS_NS) / NS
+            if t0_s <= t < t1_s and r["t_gps_ns"] in truth:
+                err = r["height_m"] - truth[r["t_gps_ns"]]
+                z.append(err / r["sigma_m"])
+                e.append(err)
+        return float(np.sqrt(np.mean(np.square(z)))), float(np.sqrt(np.mean(np.square(e)))), len(z)
+
     def imu_raw_samples(self) -> int:
         """Samples in the recorded FIFO reads (what ``samples_read`` must equal)."""
         n = 0
@@ -60,7 +78,7 @@ class Campaign:
 
     def fused(self) -> tuple[np.ndarray, np.ndarray]:
         """(world seconds, sigma_m) of every /fusion/state row."""
-        rows = [(m.data["t_gps_ns"], m.data["sigma_m"]) for m in iter_messages(str(self.out), topics=["/fusion/state"])]
+        rows = [(r["t_gps_ns"], r["sigma_m"]) for r in self.rows("/fusion/state")]
         a = np.array(rows, dtype=float).reshape(-1, 2)
         return (a[:, 0] - DEFAULT_T0_GPS_NS) / NS, a[:, 1]
 

@@ -124,18 +124,6 @@ def test_receiver_at_the_wrong_baud_rate(tmp_path):
     assert len(_fix_types(c, 21, 30)) >= 80
 
 
-def _normalised_error(c, t0_s, t1_s):
-    """rms((fused - truth) / sigma) over a stretch: about 1 when sigma tells the truth."""
-    from drivers.sim.world import DEFAULT_T0_GPS_NS
-    truth = {m.data["t_gps_ns"]: m.data["height_m"] for m in c.messages("/sim/truth")}
-    z = []
-    for m in c.messages("/fusion/state"):
-        t = (m.data["t_gps_ns"] - DEFAULT_T0_GPS_NS) / 1e9
-        if t0_s <= t < t1_s and m.data["t_gps_ns"] in truth:
-            z.append((m.data["height_m"] - truth[m.data["t_gps_ns"]]) / m.data["sigma_m"])
-    return float(np.sqrt(np.mean(np.square(z)))), len(z)
-
-
 def test_60_s_without_gnss(tmp_path):
     c = run(tmp_path, "--fault", "gnss_outage:10:70", duration_s=90)
     _held(c, c.lossless(), c.fault_reported("gnss", 10, 70, states=("degraded",), reason="fix none",
@@ -147,7 +135,7 @@ def test_60_s_without_gnss(tmp_path):
     inside = sig[(t > 11) & (t < 60)]
     assert np.all(np.diff(inside) >= -1e-6)
     assert t[np.argmax(sig)] > 60
-    z, n = _normalised_error(c, 11, 70)
+    z, _, n = c.normalised_error(11, 70)
     assert n > 5000 and z < 2.0, f"rms(error/sigma) {z:.2f} during the outage"
 
 
@@ -161,7 +149,7 @@ def test_float_fixes_for_10_minutes(tmp_path):
     assert during and all("nis" in d for d in during)  # consistency is published throughout
     nis = np.array([d["nis"] for d in during])
     assert np.all(np.isfinite(nis)) and np.all(nis < 5.0)
-    z, n = _normalised_error(c, 40, 620)
+    z, _, n = c.normalised_error(40, 620)
     assert n > 15000 and z < 2.0, f"rms(error/sigma) {z:.2f} under float fixes"
     t, sig = c.fused()
     assert np.median(sig[(t > 40) & (t < 620)]) > 2 * np.median(sig[(t > 5) & (t < 20)])

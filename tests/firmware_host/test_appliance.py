@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from firmware_host.cli import main
-from firmware_host.mcap_read import iter_messages, summarize
+from firmware_host.mcap_read import iter_messages, iter_rows, summarize
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -56,8 +56,10 @@ def test_recording_has_every_topic_self_described(paper):
     fix = next(iter_messages(str(out), topics=["/gnss/fix"])).data
     assert fix["fix_type"] in ("none", "single", "dgps", "rtk_float", "rtk_fixed")
     st = next(iter_messages(str(out), topics=["/fusion/state"])).data
+    n = len(st["t_gps_ns"])
+    assert n > 1  # one message per published run of samples
     for k in ("t_gps_ns", "height_m", "sigma_m", "dynamic_m", "vel_mps", "bias_mps2", "scale"):
-        assert k in st
+        assert len(st[k]) == n, k
 
 
 def test_replay_with_the_recorded_config_reproduces_the_fused_state(paper, tmp_path):
@@ -66,8 +68,8 @@ def test_replay_with_the_recorded_config_reproduces_the_fused_state(paper, tmp_p
     assert main(["replay", str(out), "--out", str(replayed), "--quiet"]) == 0
 
     def states(p):
-        return {m.data["t_gps_ns"]: (m.data["height_m"], m.data["sigma_m"], m.data["bias_mps2"])
-                for m in iter_messages(str(p), topics=["/fusion/state"])}
+        return {r["t_gps_ns"]: (r["height_m"], r["sigma_m"], r["bias_mps2"])
+                for r in iter_rows(str(p), "/fusion/state")}
 
     a, b = states(out), states(replayed)
     assert len(a) > 2000 and a.keys() == b.keys()  # ~29 s of the 40 s: fusion waits for the sample clock
@@ -88,7 +90,7 @@ def test_inspect_reads_a_file_cut_mid_write(paper, tmp_path, capsys):
     assert main(["inspect", str(cut), "--json"]) == 0
     rep = json.loads(capsys.readouterr().out)
     assert rep["files"][0]["complete"] is False
-    assert rep["topics"]["/fusion/state"]["count"] > 1000
+    assert rep["topics"]["/fusion/state"]["samples"] > 1000
     assert main(["inspect", str(f), "--plot", str(tmp_path / "plots")]) == 0
     text = capsys.readouterr().out
     assert "Table 2" in text and "fused" in text
@@ -104,7 +106,7 @@ def test_accelerometer_unplug_is_reported_and_recording_goes_on(tmp_path):
     assert "failed" in seq or "degraded" in seq
     assert seq[-1] == "ok"  # replugged and reopened
     assert s["dropped_samples"] > 0  # the lost samples are counted, not hidden
-    t_fused = np.array([m.data["t_gps_ns"] for m in iter_messages(str(out), topics=["/fusion/state"])])
+    t_fused = np.array([r["t_gps_ns"] for r in iter_rows(str(out), "/fusion/state")])
     assert (t_fused[-1] - t_fused[0]) / 1e9 > 30  # fusion kept going after the replug
 
 

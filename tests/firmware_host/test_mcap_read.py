@@ -48,7 +48,7 @@ def test_messages_come_out_in_time_order_across_topics_and_files(tmp_path):
     assert t == sorted(t)
     assert len(msgs) == sum(rec.stats.messages.values())
     fused = [m for m in msgs if m.topic == "/fusion/state"]
-    assert fused[0].data["t_gps_ns"] == T0 and fused[0].log_time_ns == gps_to_unix_ns(T0, 18)
+    assert fused[0].data["t_gps_ns"] == [T0] and fused[0].log_time_ns == gps_to_unix_ns(T0, 18)
     only = list(mcap_read.iter_messages(tmp_path, topics=["/gnss/fix"]))
     assert {m.topic for m in only} == {"/gnss/fix"} and len(only) == rec.stats.messages["/gnss/fix"]
 

@@ -10,7 +10,7 @@ import pytest
 from pymodbus.client import ModbusTcpClient
 from pymodbus.exceptions import ConnectionException
 
-from firmware_host.mcap_read import iter_messages
+from firmware_host.mcap_read import iter_rows
 from firmware_host.modbus_map import RegisterCodec, Table, table_size
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -55,8 +55,7 @@ def test_registers_equal_the_recorded_fused_state(tmp_path):
             p.kill()
     assert p.returncode == 0, p.stderr.read().decode()[-2000:]
     assert len(seen) > 20
-    rec = {m.data["t_gps_ns"]: (m.data["height_m"], m.data["sigma_m"])
-           for m in iter_messages(str(out), topics=["/fusion/state"])}
+    rec = {r["t_gps_ns"]: (r["height_m"], r["sigma_m"]) for r in iter_rows(str(out), "/fusion/state")}
     matched = [(h, s, rec[t]) for t, h, s in seen if t in rec]
     assert len(matched) >= 0.9 * len(seen)
     for h, s, (hr, sr) in matched:

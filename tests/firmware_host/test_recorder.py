@@ -56,11 +56,12 @@ def _all_topic_payloads(k: int, t_gps: int) -> list[tuple[str, int, dict]]:
         ("/pps", t_gps, schemas.pps(edge, t_gps)),
         ("/timesync/state", t_gps, {"t_gps_ns": t_gps, "locked": True, "offset_ns": 123, "drift_ppm": 1.5,
                                     "sigma_ns": 40.0, "leap_s": 18}),
-        ("/fusion/state", t_gps, schemas.fusion_state(t_gps, 51.23, 0.003, 0.001, 0.01, 1e-3, 1.0002, lag_s=0.5)),
+        ("/fusion/state", t_gps, schemas.fusion_state(t_s[:3], [51.23, 51.231, 51.232], 0.003, 0.001, 0.01,
+                                                      1e-3, 1.0002, lag_s=0.5)),
         ("/fusion/modes", t_gps, {"t_gps_ns": t_gps, "window_s": 60.0, "freq_hz": [1.7, 2.4],
                                   "amplitude_m": [0.002, 0.001], "damping": [0.01, None], "mode1_hz": 1.7}),
         ("/health", t_gps, {"t_gps_ns": t_gps, "state": "ok", "devices": {"accel": {"state": "ok", "reason": ""}}}),
-        ("/sim/truth", t_gps, schemas.sim_truth(t_gps, 51.2301, dynamic_m=0.0011)),
+        ("/sim/truth", t_gps, schemas.sim_truth(t_s[:3], 51.2301, dynamic_m=[0.0011, 0.0012, 0.0013])),
     ], batch
 
 
@@ -106,8 +107,11 @@ def test_round_trip_every_topic_self_describing(tmp_path):
         assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
         payload = json.loads(message.data)
         jsonschema.validate(payload, json.loads(schema.data))  # the schema in the file describes it
-        if isinstance(payload.get("t_gps_ns"), int):  # log_time is UTC from the message's GPS time
-            assert message.log_time == gps_to_unix_ns(payload["t_gps_ns"], 18)
+        t_first = payload.get("t_gps_ns")  # log_time is UTC from the message's (first) GPS time
+        if isinstance(t_first, list) and t_first:
+            t_first = t_first[0]
+        if isinstance(t_first, int):
+            assert message.log_time == gps_to_unix_ns(t_first, 18)
         by_topic.setdefault(channel.topic, []).append((message, payload))
     # lossless raw channels
     _items, batch = _all_topic_payloads(4, T0_GPS)
@@ -115,7 +119,9 @@ def test_round_trip_every_topic_self_describing(tmp_path):
     np.testing.assert_array_equal(schemas.imu_raw_counts(last_raw), batch.counts)
     assert schemas.raw_bytes_data(by_topic["/gnss/raw"][0][1]) == bytes(range(256)) + b"\x00\xb5\x62"
     fused = by_topic["/fusion/state"][2][1]
-    assert fused["t_gps_ns"] == T0_GPS + 2 * NS // 10 and fused["scale"] == 1.0002
+    assert fused["t_gps_ns"] == [T0_GPS + 2 * NS // 10 + k * 10**7 for k in range(3)]
+    assert fused["height_m"] == [51.23, 51.231, 51.232] and fused["scale"] == [1.0002] * 3
+    assert by_topic["/sim/truth"][2][1]["dynamic_m"] == [0.0011, 0.0012, 0.0013]
     assert by_topic["/gnss/fix"][0][1]["fix_type"] == "rtk_fixed"
     assert [m.sequence for m, _ in by_topic["/pps"]] == [1, 2, 3, 4, 5]
     assert sorted(m.log_time for m, _ in by_topic["/imu/accel"]) == \
@@ -203,7 +209,7 @@ def test_rotation_by_size_keeps_every_message(tmp_path):
     assert all(f.stat().st_size < 20_000 + 15_000 for f in files)
     msgs = list(mcap_read.iter_messages(files))
     assert len(msgs) == n == sum(rec.stats.messages.values())
-    t = [m.data["t_gps_ns"] for m in msgs]
+    t = [m.data["t_gps_ns"][0] for m in msgs]
     assert t == sorted(t) and len(set(t)) == n
 
 

@@ -1,5 +1,6 @@
-"""Payload builders of the per-sample topics: the JSON they carry is exactly
-what the encoder writes for the same dict, for every kind of value."""
+"""Payload builders of the per-sample topics (``/fusion/state``, ``/sim/truth``):
+one run of samples as equal-length arrays, rounded as documented, NaN as null,
+readable back row by row."""
 from __future__ import annotations
 
 import json
@@ -9,58 +10,48 @@ import numpy as np
 import pytest
 
 from firmware_host import schemas
-
-AWKWARD = [0.0, -0.0, 1.0, -1.5, 45.123456789, 1e-7, -3.3e-5, 1e-4, 123456789.123456789, 1e17,
-           0.1 + 0.2, 5e-324, 1.7976931348623157e308, math.nan, math.inf, -math.inf, None,
-           np.float64(0.37000123), np.float32(1.25), 7, np.int64(-3)]
-
-
-def _reference(payload: dict) -> bytes:
-    return schemas.encode(dict(payload))  # a plain dict: the encoder, no cached JSON
-
-
-def _values(rng, n):
-    return [AWKWARD[i] for i in rng.integers(0, len(AWKWARD), n)]
-
-
-@pytest.mark.parametrize("seed", range(40))
-def test_fusion_state_json_is_the_encoders(seed):
-    rng = np.random.default_rng(seed)
-    t = int(rng.integers(0, 2**62))
-    extra = {}
-    if seed % 3:
-        extra["long_period_m"] = _values(rng, 1)[0]
-    if seed % 5 == 0:
-        extra["lag_s"] = 0.5
-        extra["note"] = "text"
-    if seed % 7 == 0:
-        extra["h\u00f6he_\"q"] = 1.0  # a key the encoder escapes
-    p = schemas.fusion_state(t, *_values(rng, 6), **extra)
-    assert schemas.encode(p) == _reference(p)
-    json.loads(schemas.encode(p))
-
-
-@pytest.mark.parametrize("seed", range(20))
-def test_sim_truth_json_is_the_encoders(seed):
-    rng = np.random.default_rng(100 + seed)
-    extra = {"dynamic_m": _values(rng, 1)[0]} if seed % 2 else {}
-    p = schemas.sim_truth(int(rng.integers(0, 2**62)), _values(rng, 1)[0], **extra)
-    assert schemas.encode(p) == _reference(p)
+from firmware_host.mcap_read import rows
 
 
 def test_values_are_rounded_as_documented():
     p = schemas.fusion_state(5, 45.1234567891, math.nan, 1e-9, 0.12345678, 0.123456789, 1.0000000004)
-    assert p == {"t_gps_ns": 5, "height_m": 45.123457, "sigma_m": None, "dynamic_m": 0.0,
-                 "vel_mps": 0.1234568, "bias_mps2": 0.12345679, "scale": 1.0}
+    assert p == {"t_gps_ns": [5], "height_m": [45.123457], "sigma_m": [None], "dynamic_m": [0.0],
+                 "vel_mps": [0.1234568], "bias_mps2": [0.12345679], "scale": [1.0]}
     assert json.loads(schemas.encode(p)) == p
 
 
-@pytest.mark.parametrize("change", [
-    lambda p: p.__setitem__("height_m", 2.0), lambda p: p.update(extra=1),
-    lambda p: p.pop("scale"), lambda p: p.setdefault("new", 3), lambda p: p.__delitem__("vel_mps"),
-    lambda p: p.popitem(), lambda p: p.__ior__({"x": 1}), lambda p: p.clear()])
-def test_a_changed_payload_is_encoded_as_changed(change):
-    p = schemas.fusion_state(10, 1.0, 0.003, 0.0, 0.0, 0.0, 1.0)
-    change(p)
-    assert schemas.encode(p) == _reference(p)
-    assert json.loads(schemas.encode(p)) == dict(p)
+def test_a_run_of_samples_is_equal_length_arrays():
+    t = 1_400_000_000 * 10**9 + np.arange(5) * 10**7
+    h = 51.0 + np.array([1e-3, 2e-3, math.inf, 4e-3, -math.nan])
+    p = schemas.fusion_state(t, h, 0.003, np.zeros(5), np.arange(5) * 0.1, 1e-3, 1.0 + np.zeros(5),
+                             long_period_m=np.full(5, 0.0123456789), lag_s=1.95, note="text")
+    assert p["t_gps_ns"] == t.tolist() and all(type(v) is int for v in p["t_gps_ns"])
+    assert p["height_m"] == [51.001, 51.002, None, 51.004, None]
+    assert p["sigma_m"] == [0.003] * 5  # a scalar stands for every sample
+    assert p["long_period_m"] == [0.012346] * 5  # an extra field rounded by its unit
+    assert p["lag_s"] == [1.95] * 5 and p["note"] == "text"
+    back = json.loads(schemas.encode(p))
+    assert back == p
+    r = rows(back)
+    assert len(r) == 5 and r[2]["height_m"] is None and r[4]["vel_mps"] == pytest.approx(0.4)
+    assert r[3] == {"t_gps_ns": int(t[3]), "height_m": 51.004, "sigma_m": 0.003, "dynamic_m": 0.0,
+                    "vel_mps": 0.3, "bias_mps2": 0.001, "scale": 1.0, "long_period_m": 0.012346,
+                    "lag_s": 1.95, "note": "text"}
+
+
+def test_sim_truth_is_a_run_too():
+    p = schemas.sim_truth([10, 20, 30], [1.00000049, 2.0, 3.0], dynamic_m=[0.1, 0.2, 0.3])
+    assert p == {"t_gps_ns": [10, 20, 30], "height_m": [1.0, 2.0, 3.0], "dynamic_m": [0.1, 0.2, 0.3]}
+    assert [r["t_gps_ns"] for r in rows(p)] == [10, 20, 30]
+
+
+def test_lengths_that_disagree_are_refused():
+    with pytest.raises(ValueError, match=r"height_m: 2 values for 3 sample times"):
+        schemas.fusion_state([1, 2, 3], [1.0, 2.0], 0.0, 0.0, 0.0, 0.0, 1.0)
+    with pytest.raises(ValueError, match=r"dynamic_m: 4 values for 3 sample times"):
+        schemas.sim_truth([1, 2, 3], 0.0, dynamic_m=np.zeros(4))
+
+
+def test_rows_of_a_scalar_payload_is_the_payload():
+    d = {"t_gps_ns": 5, "state": "ok"}
+    assert rows(d) == [d]
