@@ -64,6 +64,7 @@ class _Run:
     period_ns: float
     end_gps_ns: float = math.inf  # set when the part stops (standby, reset, unplug)
     k_done: int = 0  # samples already generated
+    next_gps_ns: float = -math.inf  # time of sample k_done + 1 (nothing to generate before it)
 
 
 @dataclass(frozen=True)
@@ -89,6 +90,7 @@ class SimAccel:
                  truth_limit: int = 1_000_000):
         self.world = world
         self.address = int(address)
+        self._win_cache: dict = {}
         self.name = f"{self.part}@0x{self.address:02x}"
         self.rng = world.rng(self.name)
         self.profile = profile or self.profile_default
@@ -162,12 +164,18 @@ class SimAccel:
         return start, end
 
     def _windows(self, name: str) -> list[tuple[int, float]]:
-        out = []
-        for f in self.world.faults:
-            want = f.params.get("address")
-            if f.name == name and (want is None or int(want) == self.address):
-                out.append(self._window_ns(f))
-        return sorted(out)
+        named = self.world.faults_named(name)
+        if not named:
+            return []
+        c = self._win_cache.get(name)
+        if c is None or c[0] is not named:
+            out = []
+            for f in named:
+                want = f.params.get("address")
+                if want is None or int(want) == self.address:
+                    out.append(self._window_ns(f))
+            c = self._win_cache[name] = (named, sorted(out))
+        return c[1]
 
     def _advance(self, t_gps_ns: int) -> None:
         """Bring the model up to ``t_gps_ns``, living through any unplug in between."""
@@ -212,14 +220,15 @@ class SimAccel:
 
     def _generate(self, t_gps_ns: int) -> None:
         run = self._open_run()
-        if run is None:
-            return
+        if run is None or t_gps_ns < run.next_gps_ns:
+            return  # (the bus asks at every byte; most ask before the next conversion)
         k_hi = self._k_last(run, min(t_gps_ns, run.end_gps_ns))
         if k_hi <= run.k_done:
             return
         k_lo = run.k_done + 1
         times = self._run_times(run, k_lo, k_hi)
         run.k_done = k_hi
+        run.next_gps_ns = run.start_gps_ns + round((k_hi + 1) * run.period_ns)
         keep = self._stuck_mask(times)
         times = times[keep]
         if len(times) == 0:

@@ -59,9 +59,12 @@ class SimDevice(Protocol):
 
 def faults_at(world: World, name: str, t_gps_ns: int, address: int | None = None) -> Iterator[Fault]:
     """Faults of this name active at ``t_gps_ns`` that apply to ``address``."""
+    named = world.faults_named(name)
+    if not named:
+        return
     t_s = (int(t_gps_ns) - world.t0_gps_ns) * 1e-9
-    for f in world.faults:
-        if f.name != name or not f.start_s <= t_s < f.end_s:
+    for f in named:
+        if not f.start_s <= t_s < f.end_s:
             continue
         want = f.params.get("address")
         if want is None or address is None or int(want) == int(address):

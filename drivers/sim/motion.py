@@ -62,6 +62,9 @@ class SineSum:
         return sorted(s.freq_hz for s in self.sines)
 
 
+_DECAYED = 60.0  # damping exponent past which an excited free vibration counts as over
+
+
 @dataclass(frozen=True)
 class DampedMode:
     """A structural mode: ambient sinusoid plus free decays excited by events.
@@ -93,6 +96,11 @@ class DampedMode:
             all_on = bool(on.all()) if np.ndim(on) else bool(on)
             if not all_on and not on.any():
                 out = out + 0.0  # what adding the masked-out term gives (-0.0 becomes 0.0)
+                continue
+            if all_on and sig * float(np.min(tau)) > _DECAYED:
+                # the free decay has died out (below e^-60 of its amplitude, under
+                # 1e-20 m/s^2): leave it out, or its cost would stay for the rest of the run
+                out = out + 0.0
                 continue
             if not all_on:
                 tau = np.where(on, tau, 0.0)

@@ -49,6 +49,7 @@ class World:
         self.tilt_rad = tuple(float(x) for x in tilt_rad)
         self.leap_s = int(leap_s)
         self.faults = list(faults)
+        self._by_name: dict[str, tuple[int, int, tuple[Fault, ...]]] = {}
         self.t_gps_ns = self.t0_gps_ns  # the simulated "now"
         self._rngs: dict[str, np.random.Generator] = {}
 
@@ -108,6 +109,17 @@ class World:
             if f.name == name and f.start_s <= t < f.end_s:
                 return f
         return None
+
+    def faults_named(self, name: str) -> tuple[Fault, ...]:
+        """Every fault of this name, in list order.
+
+        The twins ask at every bus transaction; the answer is kept until the
+        list changes (``add_fault``, or a new list assigned to ``faults``)."""
+        c = self._by_name.get(name)
+        if c is None or c[0] != id(self.faults) or c[1] != len(self.faults):
+            c = self._by_name[name] = (id(self.faults), len(self.faults),
+                                       tuple(f for f in self.faults if f.name == name))
+        return c[2]
 
     def add_fault(self, fault: Fault) -> None:
         self.faults.append(fault)
