@@ -169,6 +169,21 @@ class Sample:
     files: int
     file_mb: float
     containers: dict[str, int] = field(default_factory=dict)
+    ref_ms: float = float("nan")  # CPU of the fixed reference workload at this sample (machine load)
+
+
+def reference_ms() -> float:
+    """CPU ms of a fixed workload like the appliance's (Python calls, small numpy
+    arrays, JSON): it does not change, so its CPU only moves with what the rest
+    of a shared machine does to this process (caches, SMT siblings, frequency)."""
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal(64)
+    t0 = time.process_time()
+    acc = 0.0
+    for i in range(3000):
+        y = np.round(x * (1.0 + 1e-6 * i), 6)
+        acc += float(y.sum()) + len(json.dumps(y[:16].tolist()))
+    return (time.process_time() - t0) * 1e3
 
 
 class Sampler:
@@ -201,11 +216,12 @@ class Sampler:
         cpu_rate = (cpu - self._last_cpu) / dt * 1e3 if dt > 0 else float("nan")
         proc_rate = (self.proc.cpu_s - self._last_proc_cpu) / dt * 1e3 if dt > 0 else float("nan")
         st = proc_status()
+        ref = reference_ms()
         files, size = folder_usage(self.out_dir)
         s = Sample(sim_h=t_s / 3600.0, wall_s=time.perf_counter() - self.wall0,
                    rss_mb=st["VmRSS"] / 1024.0, cpu_ms_per_s=cpu_rate, proc_ms_per_s=proc_rate,
                    fds=open_fds(), threads=st["Threads"], gc_objects=len(gc.get_objects()),
-                   files=files, file_mb=size / MB, containers=container_sizes(self.roots))
+                   files=files, file_mb=size / MB, containers=container_sizes(self.roots), ref_ms=ref)
         self.samples.append(s)
         if self.jsonl is not None:
             self.jsonl.write(json.dumps(s.__dict__) + "\n")
@@ -404,6 +420,17 @@ def analyze(samples: list[Sample], warmup_h: float) -> tuple[list[str], dict]:
                              f"threads {figs['threads_warm']} after warm-up, {figs['threads_end']} at the end, "
                              f"max {figs['threads_max']}"),
     }
+    refs = np.array([s.ref_ms for s in cpu_post])
+    if np.all(np.isfinite(refs)) and len(refs) >= 3:
+        # CPU per data-second scaled by the reference workload's CPU at the same
+        # sample: what is left of a trend once the machine's own load is taken out
+        norm = cpu * np.median(refs) / refs
+        n_slope, _ = fit(xc, norm)
+        figs.update({"ref_ms_first": float(np.mean(refs[:q])), "ref_ms_last": float(np.mean(refs[-q:])),
+                     "cpu_norm_fit_change": max(0.0, n_slope * span_c) / float(np.mean(norm))})
+        lines.append(f"(load check: the reference workload took {figs['ref_ms_first']:.1f} -> "
+                     f"{figs['ref_ms_last']:.1f} ms (first/last quarter); CPU per data-second scaled by it: "
+                     f"fitted rise {figs['cpu_norm_fit_change'] * 100:.1f} %)")
     figs["verdicts"] = {k: bool(v[0]) for k, v in verdicts.items()}
     for k, (ok, why) in verdicts.items():
         lines.append(f"{'PASS' if ok else 'FAIL'}  {k}: {why}")
