@@ -150,6 +150,7 @@ class Processor:
         self._last_fused_t_gps_ns: int | None = None
         self.samples_overlapped = 0  # samples whose clock-corrected time fell behind the fused stream
         self.first_fused_t_gps_ns: int | None = None
+        self._held: list[tuple[np.ndarray, np.ndarray]] = []  # accelerometer runs not yet pushed
 
     # ------------------------------------------------------------------ inputs
     def on_accel(self, batch: AccelBatch, true_t_gps_ns: np.ndarray | None = None) -> None:
@@ -309,7 +310,13 @@ class Processor:
             self.up = g / np.linalg.norm(g)
         return a @ self.up
 
-    def _fuse_items(self, items) -> None:
+    # Consecutive accelerometer runs are handed to the fuser together, up to the
+    # next fix or this much data: each push has a fixed cost (array checks,
+    # node building, a forward pass), and the merge releases one short run per
+    # FIFO read. The fuser's output does not depend on how its input is cut.
+    hold_accel_s = 0.1
+
+    def _fuse_items(self, items, final: bool = False) -> None:
         for it in items:
             if isinstance(it, AccelRun):
                 if self.t_ref_gps_ns is None:
@@ -325,19 +332,13 @@ class Processor:
                     if len(t_gps) == 0:
                         continue
                 self._last_fused_t_gps_ns = int(t_gps[-1])
-                t_s = (t_gps - self.t_ref_gps_ns) * 1e-9
-                try:
-                    _, smooth = self.fuser.push_accel(t_s, values)
-                except FusionError as exc:
-                    self.fusion_errors += 1
-                    self._device("fusion", "degraded", str(exc))
-                    continue
-                self.samples_fused += len(t_gps)
-                if len(smooth):
-                    self._publish(smooth)
+                self._held.append((t_gps, values))
+                if t_gps[-1] - self._held[0][0][0] >= self.hold_accel_s * NS:
+                    self._push_held()
             elif isinstance(it, FixItem):
                 if self.t_ref_gps_ns is None:
                     continue
+                self._push_held()
                 f = it.fix
                 try:
                     self.fuser.push_gnss([(it.t_gps_ns - self.t_ref_gps_ns) * 1e-9], [f.height_m],
@@ -346,6 +347,29 @@ class Processor:
                 except FusionError as exc:
                     self.fusion_errors += 1
                     self._device("fusion", "degraded", str(exc))
+        if final:
+            self._push_held()
+
+    def _push_held(self) -> None:
+        """Give the fuser the accelerometer runs held so far, as one."""
+        if not self._held:
+            return
+        if len(self._held) == 1:
+            t_gps, values = self._held[0]
+        else:
+            t_gps = np.concatenate([h[0] for h in self._held])
+            values = np.concatenate([h[1] for h in self._held])
+        self._held = []
+        t_s = (t_gps - self.t_ref_gps_ns) * 1e-9
+        try:
+            _, smooth = self.fuser.push_accel(t_s, values)
+        except FusionError as exc:
+            self.fusion_errors += 1
+            self._device("fusion", "degraded", str(exc))
+            return
+        self.samples_fused += len(t_gps)
+        if len(smooth):
+            self._publish(smooth)
 
     def _publish(self, s: FusedSeries) -> None:
         t_gps = self.t_ref_gps_ns + np.rint(s.time_s * 1e9).astype(np.int64)
@@ -547,7 +571,7 @@ class Processor:
     # ------------------------------------------------------------------ the end
     def finish(self) -> None:
         """End of data: release everything held and smooth the tail."""
-        self._fuse_items(self.merger.flush())
+        self._fuse_items(self.merger.flush(), final=True)
         if self.fuser.ff is not None:
             tail = self.fuser.flush()
             if len(tail):
