@@ -131,7 +131,9 @@ class SimAccel:
     def _power_on_reset(self, t_gps_ns: int) -> None:
         raise NotImplementedError
 
-    def _push_samples(self, t_gps_ns: np.ndarray, measured: np.ndarray, true: np.ndarray) -> None:
+    def _push_samples(self, t_gps_ns: np.ndarray, measured: np.ndarray, true: np.ndarray,
+                      raw: np.ndarray | None = None) -> None:
+        """Samples into the FIFO; ``raw``: their register bytes if already made (``_encode``)."""
         raise NotImplementedError
 
     def _nominal_odr_hz(self) -> float:
@@ -226,20 +228,55 @@ class SimAccel:
         if k_hi <= run.k_done:
             return
         k_lo = run.k_done + 1
-        times = self._run_times(run, k_lo, k_hi)
         run.k_done = k_hi
         run.next_gps_ns = run.start_gps_ns + round((k_hi + 1) * run.period_ns)
-        keep = self._stuck_mask(times)
-        times = times[keep]
+        times, measured, true, raw = self._drawn(run, k_lo, k_hi)
         if len(times) == 0:
             return
-        true = self._true_force(run, k_lo, k_hi)[keep]
-        self._step_errors(int(times[-1]))
-        p = self.profile
-        noise = p.noise_sigma_mps2(self.actual_odr_hz) * self.rng.standard_normal((len(times), 3))
-        measured = (1.0 + self._scale) * true + self._bias + noise
         self.samples_generated += len(times)
-        self._push_samples(times, measured, true)
+        self._push_samples(times, measured, true, raw)
+
+    # Conversions are drawn (true force, bias and scale, noise) this much of the
+    # run ahead, and enter the FIFO at their own instants: the bus asks the twin
+    # to catch up at every transaction, a few samples each, and drawing costs
+    # per call, not per sample. Nothing drawn is seen before its time.
+    draw_block_s = 0.1
+
+    def _drawn(self, run: _Run, k_lo: int, k_hi: int):
+        """(times, measured, true, register bytes or None) of samples k_lo..k_hi of ``run``,
+        the ones ``accel_stuck`` hides left out."""
+        b = getattr(self, "_draw", None)
+        if b is None or b["run"] is not run or k_lo < b["k0"] or k_hi >= b["k0"] + len(b["times"]):
+            n = max(k_hi - k_lo + 1, int(self.draw_block_s * 1e9 / run.period_ns))
+            times = self._run_times(run, k_lo, k_lo + n - 1)
+            true = self._true_force(run, k_lo, k_lo + n - 1)
+            # Gauss-Markov bias and scale drift over minutes to hours: one step a block
+            self._step_errors(int(times[-1]))
+            noise = self.profile.noise_sigma_mps2(self.actual_odr_hz) * self.rng.standard_normal((n, 3))
+            b = self._draw = {"run": run, "k0": k_lo, "times": times, "keep": self._stuck_mask(times),
+                              "true": true, "measured": (1.0 + self._scale) * true + self._bias + noise,
+                              "enc_key": None, "raw": None}
+        i, j = k_lo - b["k0"], k_hi - b["k0"] + 1
+        keep = b["keep"][i:j]
+        key = self._encoding_key()
+        raw = None
+        if key is not None:
+            if b["enc_key"] != key:
+                b["raw"], b["enc_key"] = self._encode(b["measured"]), key
+            raw = b["raw"][i:j]
+        if keep.all():
+            return b["times"][i:j], b["measured"][i:j], b["true"][i:j], raw
+        return (b["times"][i:j][keep], b["measured"][i:j][keep], b["true"][i:j][keep],
+                None if raw is None else raw[keep])
+
+    def _encoding_key(self):
+        """What the register bytes of a sample depend on besides its value, when they
+        can be made for a whole drawn block at once (None: per delivery)."""
+        return None
+
+    def _encode(self, measured: np.ndarray) -> np.ndarray:
+        """Register bytes of each sample, (n, bytes per sample) uint8."""
+        raise NotImplementedError
 
     # The true force is computed ahead, for this much of the run at a time: the
     # bus brings the twin up to date at every transaction, a few samples each,
@@ -259,8 +296,8 @@ class SimAccel:
         return c[4][k_lo - c[3]:k_hi - c[3] + 1]
 
     def _step_errors(self, t_gps_ns: int) -> None:
-        """Gauss-Markov bias and scale, stepped once per chunk: they drift over
-        minutes to hours, a chunk spans milliseconds."""
+        """Gauss-Markov bias and scale, stepped once per drawn block: they drift
+        over minutes to hours, a block spans a tenth of a second."""
         dt = (t_gps_ns - self._gm_t_gps_ns) * 1e-9
         if dt <= 0:
             return
@@ -421,16 +458,27 @@ class SimADXL355(SimAccel):
         self._hpf_state = (x_prev, y_prev)
         return out
 
-    def _push_samples(self, times, measured, true) -> None:
+    def _encoding_key(self):
+        hpf = (self.regs[0x28] >> 4) & 0x07
+        # the high-pass filter has state from sample to sample: per delivery then
+        return None if hpf else self.regs[0x2C] & 0x03
+
+    def _encode(self, measured: np.ndarray) -> np.ndarray:
         lsb_per_g = rm.ADXL355_LSB_PER_G[self._range_g()]
-        filtered = self._high_pass(measured)
-        counts = np.clip(np.rint(filtered / G0_MPS2 * lsb_per_g), -(1 << 19), (1 << 19) - 1).astype(np.int64)
+        counts = np.clip(np.rint(measured / G0_MPS2 * lsb_per_g), -(1 << 19), (1 << 19) - 1).astype(np.int64)
         words = (counts & 0xFFFFF) << 4  # 20 bits left-aligned in 24
         words[:, 0] |= rm.ADXL355_FIFO_X_MARKER
-        raw = np.empty((len(times), 3, 3), dtype=np.uint8)
+        raw = np.empty((len(measured), 3, 3), dtype=np.uint8)
         raw[:, :, 0] = (words >> 16) & 0xFF
         raw[:, :, 1] = (words >> 8) & 0xFF
         raw[:, :, 2] = words & 0xFF
+        return raw.reshape(len(measured), 9)
+
+    def _push_samples(self, times, measured, true, raw=None) -> None:
+        if raw is None:
+            raw = self._encode(self._high_pass(measured))
+        else:
+            self._hpf_state = None  # (no filter running)
         blob = raw.tobytes()
         stagger, staged, now = self.axis_stagger_ns, self._staged, self._gen_t_gps_ns
         if not stagger and not staged:
@@ -451,7 +499,7 @@ class SimADXL355(SimAccel):
                 else:
                     self._write_entry(entry)
         last = raw[-1].copy()
-        last[0, 2] &= 0xF0  # XDATA1 has no marker bit
+        last[2] &= 0xF0  # XDATA1 has no marker bit
         self._latest = last.tobytes()
         self._data_rdy = True
 
@@ -649,10 +697,18 @@ class SimADXL345(SimAccel):
         mode = self.regs[0x38] & 0xC0
         return 1 if mode == rm.ADXL345_FIFO_BYPASS else self.FIFO_CAPACITY
 
-    def _push_samples(self, times, measured, true) -> None:
+    def _encoding_key(self):
+        return self.regs[0x31] & (rm.ADXL345_FULL_RES | 0x03)
+
+    def _encode(self, measured: np.ndarray) -> np.ndarray:
         lsb_per_g, limit = self._lsb_per_g_and_limit()
         counts = np.clip(np.rint(measured / G0_MPS2 * lsb_per_g), -limit, limit - 1).astype("<i2")
-        blob = counts.tobytes()
+        return counts.view(np.uint8).reshape(len(measured), 6)
+
+    def _push_samples(self, times, measured, true, raw=None) -> None:
+        if raw is None:
+            raw = self._encode(measured)
+        blob = raw.tobytes()
         cap, fifo_mode = self._capacity(), (self.regs[0x38] & 0xC0) == rm.ADXL345_FIFO_FIFO
         for i in range(len(times)):
             item = (blob[6 * i: 6 * i + 6], (int(times[i]), true[i], measured[i]))

@@ -365,3 +365,66 @@ def test_adxl355_sets_written_in_one_go_equal_word_by_word(before, n_sets):
     assert [(e[0], e[1]) for e in a.fifo] == [(e[0], e[1]) for e in b.fifo]
     assert [e[2] is None or e[2][0] for e in a.fifo] == [e[2] is None or e[2][0] for e in b.fifo]
     assert (a._ovr, a.samples_overwritten) == (b._ovr, b.samples_overwritten)
+
+
+def _words_to_counts(raw: bytes) -> np.ndarray:
+    words = np.frombuffer(raw, np.uint8).reshape(-1, 3)
+    v = (words[:, 0].astype(int) << 12) | (words[:, 1].astype(int) << 4) | (words[:, 2].astype(int) >> 4)
+    return np.where(v >= 1 << 19, v - (1 << 20), v).reshape(-1, 3)
+
+
+def test_adxl355_drawn_ahead_samples_enter_the_fifo_only_at_their_time(rig355):
+    world, bus, twin = rig355
+    bus.write_byte_data(A355, 0x28, 0x05)  # 125 Hz nominal (x1.02): a drawn block is 12 samples
+    bus.write_byte_data(A355, 0x2D, 0x00)
+    t_on = bus.now_gps_ns()
+    seen = []
+    for step in range(40):  # read every 3 ms, across several drawn blocks
+        world.advance_to(t_on + (step + 1) * 3 * MS)
+        n = rd(bus, A355, 0x05, 1)[0]
+        if n:
+            rd(bus, A355, 0x11, 3 * n)
+        d = twin.take_delivered()
+        assert np.all(d.t_gps_ns <= bus.now_gps_ns())  # nothing from the future
+        seen.append(d.t_gps_ns)
+    got = np.concatenate(seen)
+    assert np.array_equal(got, twin.sample_times_gps_ns(t_on, int(got[-1]) + 1))  # none lost, none twice
+
+
+def test_adxl355_range_change_applies_from_the_next_sample(rig355):
+    world, bus, twin = rig355
+    bus.write_byte_data(A355, 0x28, 0x05)  # 125 Hz: one drawn block spans ~0.1 s
+    bus.write_byte_data(A355, 0x2D, 0x00)
+    wait(world, bus, 20 * MS)
+    n = rd(bus, A355, 0x05, 1)[0]
+    before = _words_to_counts(rd(bus, A355, 0x11, 3 * n))
+    bus.write_byte_data(A355, 0x2C, 0x83)  # +-8 g inside the block drawn at +-2 g
+    wait(world, bus, 20 * MS)
+    n = rd(bus, A355, 0x05, 1)[0]
+    after = _words_to_counts(rd(bus, A355, 0x11, 3 * n))
+    assert len(before) and len(after)
+    assert abs(before[:, 2].mean() / 256_000 - 1) < 0.02  # 256000 LSB/g
+    assert abs(after[:, 2].mean() / 64_000 - 1) < 0.02  # 64000 LSB/g
+
+
+def test_adxl345_range_change_applies_from_the_next_sample(rig345):
+    world, bus, twin = rig345
+    bus.write_byte_data(A345, 0x2C, 0x0A)  # 100 Hz
+    bus.write_byte_data(A345, 0x38, 0x80)  # stream FIFO
+    bus.write_byte_data(A345, 0x31, 0x00)  # 10-bit, +-2 g: 256 LSB/g
+    bus.write_byte_data(A345, 0x2D, 0x08)  # measure
+    wait(world, bus, 50 * MS)
+
+    def drain():
+        out = []
+        while rd(bus, A345, 0x39, 1)[0] & 0x3F:
+            out.append(np.frombuffer(rd(bus, A345, 0x32, 6), "<i2"))
+        return np.array(out)
+
+    before = drain()
+    bus.write_byte_data(A345, 0x31, 0x01)  # 10-bit, +-4 g: 128 LSB/g
+    wait(world, bus, 50 * MS)
+    after = drain()
+    assert len(before) and len(after)
+    assert abs(before[:, 2].mean() / 256 - 1) < 0.05
+    assert abs(after[:, 2].mean() / 128 - 1) < 0.05
