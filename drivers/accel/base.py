@@ -161,11 +161,15 @@ class Accelerometer(abc.ABC):
         cfg = self._validate(range_g, odr_hz, hpf)
         self._apply(cfg)
         self._config = cfg
+        self._restart_stuck_watch()
+        return cfg
+
+    def _restart_stuck_watch(self) -> None:
+        """The part was (re)configured now: it has ``stuck_timeout_s`` to deliver a sample."""
         now = self.clock.monotonic_ns()
         self._last_data_mono_ns = now
         self._next_stuck_check_ns = now + self.stuck_timeout_ns
         self._stuck = False
-        return cfg
 
     def read_fifo(self) -> AccelBatch:
         """Drain the FIFO once: every complete sample it holds, with the read times."""
@@ -255,6 +259,8 @@ class Accelerometer(abc.ABC):
         self._probe()  # raises DeviceNotFound / DeviceIOError while it is still gone
         self._apply(self._config)
         self._count("reconfigures")
+        # (without this, the first empty read after a long unplug counted as a stuck sensor)
+        self._restart_stuck_watch()
         self._lost = False
         log.warning("%s: reconnected and reconfigured", self.where)
 

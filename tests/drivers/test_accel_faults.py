@@ -202,6 +202,22 @@ def test_unplug_gives_a_clear_error_and_replug_resumes(code, exc):
     assert twin.regs[0x28] & 0x0F == 2
 
 
+def test_the_first_empty_read_after_a_long_unplug_is_no_stuck_sensor():
+    world, bus, twin, acc = rig("adxl355", [Fault("accel_unplug", 0.10, 2.0)], stuck_timeout_s=0.5)
+    acc.probe()
+    acc.configure(2, 1000)
+    step(world, bus, 0.05)
+    acc.read_fifo()
+    world.advance_to(world.t0_gps_ns + 1_000_000_000)
+    with pytest.raises(DriverError):
+        acc.read_fifo()  # the driver notices the part is gone
+    world.advance_to(world.t0_gps_ns + 2_100_000_000)  # back, long after the last sample
+    acc.read_fifo()  # reconnects, configures; the FIFO is still empty
+    assert not acc.stuck and acc.counters.stuck_events == 0
+    step(world, bus, 0.02)
+    assert len(acc.read_fifo()) > 10 and not acc.stuck
+
+
 # -- the head inside a set, and overrun ---------------------------------------------------
 
 def test_head_inside_a_set_resyncs_on_the_x_marker_then_overrun_stays_clean():
