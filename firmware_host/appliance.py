@@ -92,12 +92,12 @@ class Appliance:
             return
         self._next_supervise_ns = now_ns + NS
         for d in self.devices:
-            h = d.health
-            if self._last_state.get(d.name) != (h.state, h.reason):
-                self._last_state[d.name] = (h.state, h.reason)
-                (log.info if h.state == "ok" else log.warning)("%s: %s%s", d.name, h.state,
-                                                               f" ({h.reason})" if h.reason else "")
-            self.proc.set_device_health(d.name, h.state, h.reason, **d.counters())
+            state, reason = d.health.report()
+            if self._last_state.get(d.name) != (state, reason):
+                self._last_state[d.name] = (state, reason)
+                (log.info if state == "ok" else log.warning)("%s: %s%s", d.name, state,
+                                                             f" ({reason})" if reason else "")
+            self.proc.set_device_health(d.name, state, reason, **d.counters())
         if self.notify is not None:
             self.notify.watchdog()
 
@@ -178,6 +178,8 @@ class Appliance:
                 if end is not None and time.monotonic() >= end:
                     self.stopped_by = "duration"
                     break
+            else:
+                self.stopped_by = "error" if errors else "signal"
         finally:
             stop.set()
             th.join(timeout=2.0)

@@ -18,6 +18,7 @@ from drivers.errors import DriverError
 from drivers.types import RawBytes
 
 OK, DEGRADED, FAILED = "ok", "degraded", "failed"
+_RANK = {OK: 0, DEGRADED: 1, FAILED: 2}
 
 
 @dataclass(frozen=True, slots=True)
@@ -63,13 +64,32 @@ class Health:
     reason: str = "not opened yet"
     since_ns: int = 0
     extra: dict = field(default_factory=dict)
+    # the worst (state, reason) since the last report, when worse than the state now
+    _latched: tuple[str, str] | None = None
+    _initial: bool = True  # still the state it was made with ("not opened yet"): not a fault
 
     def set(self, state: str, reason: str, now_ns: int) -> bool:
         """Change the state; True if it changed (a fault began or ended)."""
         changed = (state, reason) != (self.state, self.reason)
         if changed:
+            if not self._initial and _RANK[state] < _RANK[self.state]:
+                # leaving a worse state: keep it for the next report, so a fault
+                # shorter than the reporting period still reaches /health
+                if self._latched is None or _RANK[self.state] >= _RANK[self._latched[0]]:
+                    self._latched = (self.state, self.reason)
             self.state, self.reason, self.since_ns = state, reason, now_ns
+        self._initial = False
         return changed
+
+    def report(self) -> tuple[str, str]:
+        """(state, reason) for one health report: the worst since the last report.
+
+        A fault that began and ended between two reports is reported once,
+        its reason marked "(then recovered)"."""
+        latched, self._latched = self._latched, None
+        if latched is not None and _RANK[latched[0]] > _RANK[self.state]:
+            return latched[0], f"{latched[1]} (then recovered)"
+        return self.state, self.reason
 
 
 class AccelDevice:

@@ -37,6 +37,15 @@ def test_accelerometer_io_errors(tmp_path):
     assert _counter(c, "accel", "io_errors", 29) == _counter(c, "accel", "io_errors", 23)
 
 
+def test_transient_io_errors_the_retries_absorb_still_reach_health(tmp_path):
+    # at p=0.3 most failed reads are retried within the same second: /health
+    # samples once a second, and reports the worst state since its last report
+    c = run(tmp_path, "--fault", "i2c_errors:10:16:p=0.3,errno=EIO", duration_s=30)
+    _held(c, c.lossless(), c.fault_reported("accel", 10, 16, reason="read failed", settle_s=3))
+    assert all(s == "ok" for _, s, _ in c.states("accel", 3, 10))  # and nothing before it
+    assert any("then recovered" in r for _, s, r in c.states("accel", 10, 17) if s != "ok")
+
+
 def test_accelerometer_unplugged_10_s_and_replugged(tmp_path):
     c = run(tmp_path, "--fault", "accel_unplug:10:20", duration_s=40)
     _held(c, c.lossless(), c.fault_reported("accel", 10, 20, states=("failed",), settle_s=10))
