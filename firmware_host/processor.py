@@ -518,6 +518,7 @@ class Processor:
                 g.state = "ok" if ok else "degraded"
                 g.reason = "" if ok else (f"no fix for {age:.1f} s" if age >= 2.0 else f"fix {ft}")
             g.extra.update(fix_type=ft, num_sats=fix.num_sats, age_s=round(age, 3))
+        self._decoder_health()
         worst = "ok"
         for d in self.devices.values():
             if d.state == "failed":
@@ -533,6 +534,31 @@ class Processor:
                 "dropped_samples": int(self.dropped_samples),
                 "recorder_dropped": None if h is None else int(self.rec.stats.dropped_total),
                 "alarms": alarms.to_health(self.alarms.store.current())})
+
+    # Share of the receiver's bytes since the last report that were in no good
+    # frame, above which /health says so (a clean stream has none; a reconnect
+    # can cut one frame).
+    corrupt_share_max = 0.02
+
+    def _decoder_health(self) -> None:
+        """The decoder's counters in the gnss entry; corrupt input named as a cause."""
+        c = self.decoder.counters.as_dict()
+        last, self._last_decoder = getattr(self, "_last_decoder", None), c
+        g = self.devices.setdefault("gnss", DeviceHealth("degraded", "no data yet"))
+        g.extra["decoder"] = c
+        if last is None:
+            return
+        n_in = c["bytes_in"] - last["bytes_in"]
+        bad = c["skipped_bytes"] - last["skipped_bytes"]
+        if n_in <= 0 or bad <= self.corrupt_share_max * n_in or g.state == "failed":
+            return
+        frames = c["bad_checksum"] - last["bad_checksum"] + c["bad_length"] - last["bad_length"]
+        # (bytes are judged when the scan passes them, so a report can count more than it received)
+        what = (f"corrupt input: {bad} bytes in no good frame since the last report, {n_in} received "
+                f"({frames} bad checksum or length): noise on the line or a wrong baud rate")
+        g.state = "degraded"
+        base = g.reason.split("corrupt input:")[0].rstrip("; ")
+        g.reason = f"{base}; {what}" if base else what
 
     @property
     def dropped_samples(self) -> int:

@@ -121,6 +121,11 @@ def test_burst_of_garbage(tmp_path):
     _held(c, c.lossless(),
           c.fault_reported("gnss", 10, 15, states=("degraded",), reason="no fix", settle_s=5))
     assert len(_fix_types(c, 10.5, 15)) < 5  # what is corrupt is not decoded as a fix
+    # /health names the cause, with the decoder's counters
+    assert any("corrupt input" in r for _, s, r in c.states("gnss", 10, 16) if s == "degraded")
+    assert not any("corrupt input" in r for _, _, r in c.states("gnss", 3, 10) + c.states("gnss", 20))
+    dec = c.health[-1].devices["gnss"]["decoder"]
+    assert dec["skipped_bytes"] > 1000 and dec["bad_checksum"] > 0 and dec["fixes"] > 100
     assert len(_fix_types(c, 17, 30)) >= 120
 
 
@@ -131,6 +136,8 @@ def test_receiver_at_the_wrong_baud_rate(tmp_path):
           _sigma_grows(c, 10, 20, 5))
     assert _fix_types(c, 10.5, 20) == []
     assert len(_fix_types(c, 21, 30)) >= 80
+    # bytes keep arriving: /health says they are garbage, not that the receiver is quiet
+    assert any("corrupt input" in r for _, s, r in c.states("gnss", 10, 21) if s == "degraded")
 
 
 def test_60_s_without_gnss(tmp_path):
