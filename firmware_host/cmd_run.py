@@ -23,7 +23,7 @@ from .config import load
 from .devices import AccelDevice, EdgeDevice, GnssDevice
 from .live_state import LiveState
 from .processor import Processor, ProcessorSettings
-from .recorder import Recorder
+from .recorder import Recorder, log_error
 from .sdnotify import Notifier
 
 log = logging.getLogger("midspan")
@@ -59,7 +59,7 @@ def build(cfg):
     r = cfg.section("recorder")
     rec = Recorder(r["out_dir"], max_file_bytes=r["max_file_bytes"], max_file_s=r["max_file_s"],
                    min_free_bytes=r["min_free_bytes"], flush_s=r["flush_s"], fsync=r["fsync"],
-                   leap_s=cfg["timesync.leap_s"],
+                   leap_s=cfg["timesync.leap_s"], on_error=log_error,
                    metadata={"config": cfg.to_metadata(),
                              "devices": {"accel": spec, "gnss": cfg["gnss.device"],
                                          "pps": f"{cfg['pps.chip']} line {cfg['pps.line']}"},

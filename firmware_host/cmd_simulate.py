@@ -27,7 +27,7 @@ from .devices import AccelDevice, EdgeDevice, GnssDevice
 from .errors import ConfigError
 from .live_state import LiveState
 from .processor import Processor, ProcessorSettings
-from .recorder import Recorder, gps_to_unix_ns
+from .recorder import Recorder, gps_to_unix_ns, log_error
 from .sim_rig import SCENARIO_NAMES, SimRig, load_motion, scenario
 
 DRDY_TOPIC = {"title": "midspan.imu.Drdy", "type": "object",
@@ -138,7 +138,7 @@ def make_recorder(out_dir: str, rig: SimRig, sc, args, fsync: bool, clock) -> Re
                                    + (":" + ",".join(f"{k}={v}" for k, v in f.params.items()) if f.params else "")
                                    for f in w.faults]},
     }
-    return Recorder(out_dir, metadata=meta, leap_s=w.leap_s, clock=clock, fsync=fsync,
+    return Recorder(out_dir, metadata=meta, leap_s=w.leap_s, clock=clock, fsync=fsync, on_error=log_error,
                     max_file_s=getattr(args, "max_file_s", 3600.0),
                     min_free_bytes=int(getattr(args, "min_free_mb", 512.0) * 2**20),
                     utc_clock=lambda: gps_to_unix_ns(w.t_gps_ns, w.leap_s),

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import logging
 import os
 import shutil
 import struct
@@ -122,6 +123,13 @@ def _message_index(channel_id: int):
     from mcap.records import MessageIndex
 
     return MessageIndex(channel_id=channel_id, records=[])
+
+
+def log_error(err: "RecorderError") -> None:
+    """The ``on_error`` of the appliance's recorders: each write failure in the log
+    as it happens (disk full, folder read-only), not only in the next ``/health``
+    that reaches the disk."""
+    logging.getLogger("midspan.recorder").error("recording: %s", err)
 
 
 class RecorderError(MidspanError):

@@ -89,6 +89,9 @@ def test_disk_full(tmp_path):
         os.unlink(mnt / "ballast")
         assert live.wait(40) == 0, live.stderr()
         _check_after(out, summary, t_fault)
+        # the operator sees it as it happens, in the log (the journal under systemd)
+        err = live.stderr()
+        assert "recording:" in err and "No space left" in err, err[-2000:]
     finally:
         _umount(mnt)
 
@@ -117,3 +120,5 @@ def test_recording_folder_made_read_only(tmp_path):
             live.proc.kill()
     s, summ = _check_after(out, summary, t_fault)
     assert all(f.complete for f in summ.files)  # the file open at the fault was finished normally
+    err = live.stderr()
+    assert "recording:" in err and "Read-only" in err, err[-2000:]
