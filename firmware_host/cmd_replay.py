@@ -58,7 +58,8 @@ def settings_from_metadata(meta: dict) -> ProcessorSettings:
         return ProcessorSettings(
             odr_hz=float(cfg["odr_hz"]), part=cfg.get("part", "adxl355"),
             fusion=FusionConfig(sensor=SENSOR_MODELS[cfg.get("fusion_profile", "adxl355")]),
-            merge_delay_s=float(cfg.get("merge_delay_s", 0.5)), leap_s=int(cfg.get("leap_s", 18)))
+            merge_delay_s=float(cfg.get("merge_delay_s", 0.5)), leap_s=int(cfg.get("leap_s", 18)),
+            i2c_clock_hz=float(cfg.get("i2c_clock_hz", 400_000.0)))
     except (KeyError, ValueError) as exc:
         raise ConfigError(f"the recording's configuration metadata is incomplete ({exc}); "
                           "give --config FILE") from None

@@ -129,7 +129,8 @@ def make_recorder(out_dir: str, rig: SimRig, sc, args, fsync: bool, clock) -> Re
     meta = {
         "config": {"scenario": sc.name, "seed": args.seed, "odr_hz": sc.odr_hz, "part": sc.part,
                    "gnss_rate_hz": sc.gnss_rate_hz, "fusion_profile": sc.fusion_profile,
-                   "range_g": sc.range_g, "merge_delay_s": 0.5, "leap_s": w.leap_s},
+                   "range_g": sc.range_g, "merge_delay_s": 0.5, "leap_s": w.leap_s,
+                   "i2c_clock_hz": rig.bus.clock_hz},
         "devices": {"accel": f"simulated {sc.part} at 0x{rig.sensor.address:02x} on {rig.bus.name}",
                     "gnss": f"simulated receiver on {rig.receiver.port_path}",
                     "pps": "simulated PPS" if rig.capture is None else "none"},
@@ -167,7 +168,9 @@ def main(args) -> int:
         export = ModbusExport({"tcp": {"enabled": True, "bind": "127.0.0.1", "port": args.modbus_port},
                                "thresholds_file": ""}, live)
         export.start()
-    proc = Processor(settings_for(sc), rec, live, truth=rig.truth_height_m,
+    settings = settings_for(sc)
+    settings.i2c_clock_hz = rig.bus.clock_hz  # the twin's bus
+    proc = Processor(settings, rec, live, truth=rig.truth_height_m,
                      start_mono_ns=rig.host_now_ns())
     host = rig.host_now_ns
     accel = AccelDevice(rig.make_accel, range_g=sc.range_g, odr_hz=sc.odr_hz, clock_ns=host,

@@ -122,6 +122,10 @@ KEYS: tuple[Key, ...] = (
     Key("accel.hpf_hz", "float", 0.0,
         "ADXL355 internal high-pass corner, 0 = off (the fusion estimates the bias; keep it off)",
         "Hz", 0.0, 100.0),
+    Key("accel.i2c_clock_hz", "float", 400_000.0,
+        "I2C bus clock, as set by dtparam=i2c_arm_baudrate (systemd/install.sh sets 400 kHz; the Pi's "
+        "own default is 100 kHz): the time sync takes the FIFO count as latched 10 clocks before the "
+        "read returns", "Hz", 10_000.0, 3_400_000.0),
     Key("accel.drdy_line", "int", -1,
         "GPIO line of the DRDY/INT pin on pps.chip for per-sample timing, -1 = not wired", "", -1, 511),
     # ---------------------------------------------------------------- gnss

@@ -55,6 +55,7 @@ class ProcessorSettings:
     fusion: FusionConfig = field(default_factory=FusionConfig)
     merge_delay_s: float = 0.5
     leap_s: int = 18
+    i2c_clock_hz: float = 400_000.0  # the FIFO count is latched 10 clocks before a read returns
     stats_window_s: float = 60.0
     modes_window_s: float = 300.0
     modes_every_s: float = 10.0
@@ -70,7 +71,8 @@ class ProcessorSettings:
                          multipath_cutoff_hz=float(cfg["fusion.multipath_cutoff_hz"]),
                          gate_chi2=float(cfg["fusion.gate_chi2"]))
         return cls(odr_hz=float(cfg["accel.odr_hz"]), part=cfg["accel.part"], fusion=f,
-                   merge_delay_s=float(cfg["timesync.merge_delay_s"]), leap_s=int(cfg["timesync.leap_s"]))
+                   merge_delay_s=float(cfg["timesync.merge_delay_s"]), leap_s=int(cfg["timesync.leap_s"]),
+                   i2c_clock_hz=float(cfg["accel.i2c_clock_hz"]))
 
 
 @dataclass
@@ -92,7 +94,9 @@ class Processor:
         self.alarms = alarms or AlarmEvaluator()
         self.truth = truth  # callable t_gps_ns (int64 array) -> true antenna height (simulation)
         self.clock = PpsClock()
-        self.sample_clock = SampleClock(settings.odr_hz, self.clock)
+        # the count's byte and the STOP: 10 clocks of the bus
+        self.sample_clock = SampleClock(settings.odr_hz, self.clock,
+                                        count_latch_lead_ns=int(round(10 * NS / settings.i2c_clock_hz)))
         self.decoder = StreamDecoder(leap_s=settings.leap_s)
         self.merger = StreamMerger(int(settings.merge_delay_s * NS))
         self.fuser = OnlineFuser(settings.fusion, causal=False, keep_innovations=2000)

@@ -178,7 +178,13 @@ boot_files() {  # edit config.txt / cmdline.txt directly: $1 = "i2c uart" or "ua
         "enable I2C and the UART for the receiver yourself"
     return
   fi
-  case " $1 " in *" i2c "*) ensure_setting "$cfg" dtparam=i2c_arm on ;; esac
+  case " $1 " in *" i2c "*)
+    ensure_setting "$cfg" dtparam=i2c_arm on
+    # 400 kHz (the Pi's own default is 100 kHz, too slow to drain 1 kHz of samples);
+    # a faster clock set by hand (4 kHz needs 1 MHz) is kept. accel.i2c_clock_hz must match.
+    grep -qE '^[[:space:]]*dtparam=i2c_arm_baudrate=' "$cfg" ||
+      ensure_setting "$cfg" dtparam=i2c_arm_baudrate 400000 ;;
+  esac
   ensure_setting "$cfg" enable_uart 1
   local cmdline
   cmdline="$(dirname "$cfg")/cmdline.txt"

@@ -252,3 +252,12 @@ def test_recorder_section_is_the_recorders_keyword_arguments(tmp_path):
                   metadata={"config": cfg.to_metadata()}) as rec:
         assert rec.max_file_ns == 60 * 10**9 and rec.flush_ns == 5 * 10**8 and rec.fsync is True
         assert rec.out_dir == tmp_path
+
+
+def test_the_i2c_clock_sets_when_the_fifo_count_was_latched():
+    from firmware_host.processor import Processor, ProcessorSettings
+
+    for hz, lead_ns in ((400_000.0, 25_000), (100_000.0, 100_000), (1_000_000.0, 10_000)):
+        cfg = config.validate({"accel": {"i2c_clock_hz": hz}}, "test")
+        proc = Processor(ProcessorSettings.from_config(cfg))
+        assert proc.sample_clock.count_latch_lead_ns == lead_ns  # the count byte and the STOP

@@ -188,6 +188,7 @@ def test_install_into_a_staging_root_and_again(staging):
     boot = (staging / "boot/firmware/config.txt").read_text()
     assert "dtparam=i2c_arm=on" in boot and "i2c_arm=off" not in boot and "enable_uart=1" in boot
     assert "dtparam=audio=on" in boot  # the rest of the file is kept
+    assert "dtparam=i2c_arm_baudrate=400000" in boot  # the bus clock accel.i2c_clock_hz assumes
     assert (staging / "boot/firmware/cmdline.txt").read_text() == \
         "console=tty1 root=PARTUUID=1234-02 rootwait\n"
     # an edited configuration survives a re-install, and a second run changes nothing
@@ -224,3 +225,12 @@ def test_config_txt_parses_as_ini_after_install(staging):
     cp.read_string("[all]\n" + (staging / "boot/firmware/config.txt").read_text())
     assert cp.get("all", "enable_uart") == "1"  # not under [pi4]: applies to every model
     assert not cp.has_option("pi4", "enable_uart")
+
+
+def test_install_keeps_an_i2c_clock_set_by_hand(staging):
+    cfg = staging / "boot/firmware/config.txt"
+    cfg.write_text(cfg.read_text() + "dtparam=i2c_arm_baudrate=1000000\n")  # for 4 kHz
+    r = _install("--root", str(staging), "--skip-python")
+    assert r.returncode == 0, r.stdout + r.stderr
+    boot = cfg.read_text()
+    assert "dtparam=i2c_arm_baudrate=1000000" in boot and "i2c_arm_baudrate=400000" not in boot
