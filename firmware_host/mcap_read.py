@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Iterator
 
+import orjson
 from mcap.exceptions import McapError
 from mcap.records import Channel, Chunk, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
@@ -190,9 +191,12 @@ def _records(path: str, report: FileReport, metadata: dict | None) -> Iterator[t
 def _decode(data: bytes, ch: Channel) -> dict:
     if ch.message_encoding == "json":
         try:
-            return json.loads(data)
-        except ValueError:
-            return {"raw": data, "decode_error": "invalid JSON"}
+            return orjson.loads(data)
+        except ValueError:  # orjson is strict (no NaN tokens, ...): the standard reader's view
+            try:
+                return json.loads(data)
+            except ValueError:
+                return {"raw": data, "decode_error": "invalid JSON"}
     return {"raw": data}
 
 

@@ -36,6 +36,7 @@ import math
 from typing import Any, Mapping, Sequence
 
 import numpy as np
+import orjson
 
 FIX_TYPES = ("none", "single", "dgps", "rtk_float", "rtk_fixed")
 
@@ -364,13 +365,22 @@ def sim_truth(t_gps_ns: Any, height_m: Any, **extra: Any) -> dict:
 
 
 _ENCODER = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+_ORJSON_OPTIONS = orjson.OPT_SERIALIZE_NUMPY
 
 
 def encode(payload: Mapping) -> bytes:
-    """Compact JSON; NaN and infinities (not JSON) become null, numpy values plain."""
+    """Compact JSON; NaN and infinities (not JSON) become null, numpy values plain.
+
+    orjson writes the same values as the standard encoder with compact
+    separators (shortest round-trip floats, NaN as null; only the text of
+    small numbers can differ, ``0.00009`` for ``9e-05``) at a tenth of its
+    cost, which matters at thousands of numbers per data-second; what it
+    refuses (bytes, enums, non-string keys, integers past 64 bits) takes the
+    standard path.
+    """
     try:
-        return _ENCODER.encode(payload).encode()
-    except (ValueError, TypeError):
+        return orjson.dumps(payload, option=_ORJSON_OPTIONS)
+    except TypeError:  # orjson.JSONEncodeError is a TypeError
         return _ENCODER.encode(_plain(payload)).encode()
 
 

@@ -55,3 +55,26 @@ def test_lengths_that_disagree_are_refused():
 def test_rows_of_a_scalar_payload_is_the_payload():
     d = {"t_gps_ns": 5, "state": "ok"}
     assert rows(d) == [d]
+
+
+class _Kind(__import__("enum").Enum):
+    A = "a"
+
+
+@pytest.mark.parametrize("value, expected", [
+    (1.5, 1.5), (math.nan, None), (-math.inf, None), (9e-05, 9e-05), (5e-324, 5e-324),
+    (1.7976931348623157e308, 1.7976931348623157e308), (-0.0, -0.0), (2**63 - 1, 2**63 - 1),
+    (2**70, 2**70),  # past 64 bits: the standard path
+    (np.float64(0.37), 0.37), (np.float32(1.25), 1.25), (np.int64(-3), -3), (np.bool_(True), True),
+    (np.array([1.0, math.nan, 2.5]), [1.0, None, 2.5]), (np.array([[1, 2], [3, 4]]), [[1, 2], [3, 4]]),
+    (b"\x00\xb5b", "ALVi"),  # bytes as base64 (the standard path)
+    (_Kind.A, "a"), ({"n": {"x": [math.inf, 1]}}, {"n": {"x": [None, 1]}}), (None, None), ("t\u00e9", "t\u00e9"),
+])
+def test_encode_writes_plain_json_of_every_kind_of_value(value, expected):
+    out = schemas.encode({"v": value})
+    assert json.loads(out) == {"v": expected}
+    assert b" " not in out.replace(b"t\xc3\xa9", b"")  # compact
+
+
+def test_encode_non_string_keys_take_the_standard_path():
+    assert json.loads(schemas.encode({1: 2.0, "k": {3: None}})) == {"1": 2.0, "k": {"3": None}}
