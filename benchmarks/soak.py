@@ -60,10 +60,11 @@ from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+import firmware_host  # noqa: E402,F401  (first: it sets the BLAS thread count before numpy loads)
+import numpy as np  # noqa: E402
 
 from firmware_host import cmd_simulate as cs  # noqa: E402
 from firmware_host.appliance import Appliance  # noqa: E402
