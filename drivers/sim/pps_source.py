@@ -64,8 +64,8 @@ class SimPpsSource:
         self._global_seqno = 0
         self._pending: list[Edge] = []
         # truth: (t_gps_ns of the pulse, t_mono_ns stamped) for each delivered pulse
-        # bounded (10 h of pulses, ~3 MB): a soak of months must not grow with it
-        self.truth: deque[tuple[int, int]] = deque(maxlen=36_000)
+        # bounded (an hour of pulses): a soak of months must not grow with it
+        self.truth: deque[tuple[int, int]] = deque(maxlen=3_600)
         self.closed = False
 
     def _stamp(self, t_gps_ns: int) -> int:

@@ -156,9 +156,9 @@ class SimReceiver:
         self.epochs = 0
         self.bytes_written = 0
         self.bytes_dropped = 0  # output buffer full: the reader is not reading
-        # (t_gps_ns, true height, solution) of recent epochs, for scoring: the last
-        # hour at 10 Hz (~4 MB), full within a soak's warm-up rather than growing for 5 h
-        self.truth: deque[tuple[int, float, str]] = deque(maxlen=36_000)
+        # (t_gps_ns, true height, solution) of recent epochs, for scoring and tests:
+        # the last 10 min at 10 Hz, full within a soak's warm-up rather than growing
+        self.truth: deque[tuple[int, float, str]] = deque(maxlen=6_000)
         self.config_frames: list = []  # parsed UBX config messages received
         self.rtcm_frames_in = 0
         self.rtcm_bytes_in = 0
