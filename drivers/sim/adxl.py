@@ -91,6 +91,8 @@ class SimAccel:
         self.world = world
         self.address = int(address)
         self._win_cache: dict = {}
+        self._quiet_until_ns = -math.inf  # nothing to do before this (see _advance)
+        self._fault_n = -1  # len(world.faults) when it was computed
         self.name = f"{self.part}@0x{self.address:02x}"
         self.rng = world.rng(self.name)
         self.profile = profile or self.profile_default
@@ -153,12 +155,14 @@ class SimAccel:
     def _start_run(self, t_gps_ns: int) -> None:
         self._end_run(t_gps_ns)
         self.runs.append(_Run(int(t_gps_ns), 1e9 / self.actual_odr_hz))
+        self._quiet_until_ns = -math.inf  # the next ask takes the full path
 
     def _end_run(self, t_gps_ns: int) -> None:
         run = self._open_run()
         if run is not None:
             self._generate(t_gps_ns)
             run.end_gps_ns = int(t_gps_ns)
+        self._quiet_until_ns = -math.inf
 
     def _window_ns(self, f) -> tuple[int, float]:
         start = self.world.t0_gps_ns + int(round(f.start_s * 1e9))
@@ -181,7 +185,36 @@ class SimAccel:
 
     def _advance(self, t_gps_ns: int) -> None:
         """Bring the model up to ``t_gps_ns``, living through any unplug in between."""
-        t = max(int(t_gps_ns), self._t_gps_ns)
+        t = int(t_gps_ns)
+        if t < self._quiet_until_ns and self._fault_n == len(self.world.faults):
+            # the bus asks at every byte; before the next conversion, staged word or
+            # unplug boundary nothing can change but the clock
+            if t > self._t_gps_ns:
+                self._t_gps_ns = t
+            return
+        self._advance_full(max(t, self._t_gps_ns))
+        self._fault_n = len(self.world.faults)
+        self._quiet_until_ns = self._next_event_ns()
+
+    def _next_event_ns(self) -> float:
+        """The first instant after now at which the model has something to do."""
+        nxt = math.inf
+        if self._powered:
+            run = self._open_run()
+            if run is not None:
+                nxt = run.next_gps_ns
+            staged = getattr(self, "_staged", None)
+            if staged:
+                nxt = min(nxt, staged[0][0])
+        now = self._t_gps_ns
+        for start, end in self._windows("accel_unplug"):
+            if start > now:
+                nxt = min(nxt, start)
+            elif end > now:
+                nxt = min(nxt, end)
+        return nxt
+
+    def _advance_full(self, t: int) -> None:
         for start, end in self._windows("accel_unplug"):
             if end <= self._t_gps_ns or start > t:
                 continue
