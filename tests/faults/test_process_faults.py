@@ -96,8 +96,7 @@ def test_sigterm_under_load(tmp_path):
     rc = live.wait(10)
     stop_s = time.monotonic() - t0
     print(f"SIGTERM at 1 kHz: stopped in {stop_s:.2f} s")
-    # a clean stop is a success, as for ``midspan run`` under systemd (the stepped
-    # schedule returns 130 instead: see docs/faults.md)
+    # a clean stop is a success, as for ``midspan run`` under systemd (both schedules)
     assert rc == 0, live.stderr()
     assert stop_s < 5.0, f"stopped {stop_s:.2f} s after SIGTERM"
     s = json.loads(summary.read_text())
