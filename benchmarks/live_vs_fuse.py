@@ -22,9 +22,6 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from firmware_host import cmd_simulate as cs  # noqa: E402
-from firmware_host.appliance import Appliance  # noqa: E402
-from firmware_host.devices import AccelDevice, EdgeDevice, GnssDevice  # noqa: E402
-from firmware_host.processor import Processor  # noqa: E402
 from fusion.online import fuse_online  # noqa: E402
 
 
@@ -34,7 +31,6 @@ def run_seed(seed: int, gnss_hz: float | None, out_dir: str):
                             fault=[], modbus_port=0, no_modbus=True, tick_ms=None, quiet=True)
     sc, rig, duration = cs.build(ns)
     rec = cs.make_recorder(out_dir, rig, sc, ns, fsync=False, clock=rig.host_now_ns)
-    proc = Processor(cs.settings_for(sc), rec, None, truth=rig.truth_height_m, start_mono_ns=rig.host_now_ns())
     pairs = []  # (measured xyz, true conversion times) of every FIFO read
 
     def delivered(batch):
@@ -44,11 +40,8 @@ def run_seed(seed: int, gnss_hz: float | None, out_dir: str):
         if len(t) == len(batch):
             pairs.append((np.asarray(batch.accel_mps2), t))
 
-    host = rig.host_now_ns
-    accel = AccelDevice(rig.make_accel, range_g=sc.range_g, odr_hz=sc.odr_hz, clock_ns=host, on_delivered=delivered)
-    app = Appliance(proc, accel, GnssDevice(rig.make_serial_reader(), clock_ns=host),
-                    EdgeDevice("pps", rig.make_pps, clock_ns=host), None, clock_ns=host,
-                    truth_times=rig.true_sample_times)
+    app = cs.wire(sc, rig, rec, None, on_delivered=delivered)
+    proc = app.proc
     fixes = []
     orig = proc._on_fix
 

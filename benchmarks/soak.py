@@ -67,8 +67,6 @@ import firmware_host  # noqa: E402,F401  (first: it sets the BLAS thread count b
 import numpy as np  # noqa: E402
 
 from firmware_host import cmd_simulate as cs  # noqa: E402
-from firmware_host.appliance import Appliance  # noqa: E402
-from firmware_host.devices import AccelDevice, EdgeDevice, GnssDevice  # noqa: E402
 from firmware_host.live_state import LiveState  # noqa: E402
 from firmware_host.mcap_read import summarize  # noqa: E402
 from firmware_host.processor import Processor  # noqa: E402
@@ -240,22 +238,8 @@ class Sampler:
 
 
 # ----------------------------------------------------------------- the run
-class _RecentParts(list):
-    """A list that keeps only its last ``keep`` items (diagnostic stand-in, see ``--bound-innovations``)."""
-
-    def __init__(self, keep: int):
-        super().__init__()
-        self.keep = keep
-
-    def append(self, item) -> None:
-        super().append(item)
-        if len(self) > self.keep:
-            del self[: len(self) - self.keep]
-
-
 def run(hours: float, odr_hz: float | None, scenario: str, seed: int, out_dir: Path, sample_min: float,
-        rotate_min: float, jsonl: Path | None, modbus: bool = False, echo: bool = True,
-        bound_innovations: int | None = None):
+        rotate_min: float, jsonl: Path | None, modbus: bool = False, echo: bool = True):
     """The stepped appliance for ``hours`` simulated hours; returns (samples, recorder, extra)."""
     ns = argparse.Namespace(scenario=scenario, duration=hours * 3600.0, seed=seed, out=str(out_dir),
                             realtime=False, summary_json=None, motion=None, gnss_replay=None,
@@ -272,18 +256,8 @@ def run(hours: float, odr_hz: float | None, scenario: str, seed: int, out_dir: P
         export = ModbusExport({"tcp": {"enabled": True, "bind": "127.0.0.1", "port": 0},
                                "thresholds_file": ""}, live)
         export.start()
-    proc = Processor(cs.settings_for(sc), rec, live, truth=rig.truth_height_m, start_mono_ns=rig.host_now_ns())
-    if bound_innovations:
-        # Diagnostic only: OnlineFuser keeps every emitted step's innovations for
-        # ever (the leak this soak found); bounding them shows what else grows.
-        proc.fuser._innov = _RecentParts(bound_innovations)
-    host = rig.host_now_ns
-    accel = AccelDevice(rig.make_accel, range_g=sc.range_g, odr_hz=sc.odr_hz, clock_ns=host,
-                        on_delivered=rig.on_delivered)
-    gnss = GnssDevice(rig.make_serial_reader(), clock_ns=host)
-    pps = EdgeDevice("pps", rig.make_pps, clock_ns=host)
-    drdy = EdgeDevice("drdy", rig.make_drdy, clock_ns=host) if sc.drdy and sc.part == "adxl355" else None
-    app = Appliance(proc, accel, gnss, pps, drdy, clock_ns=host, truth_times=rig.true_sample_times)
+    app = cs.wire(sc, rig, rec, live)
+    proc, accel, gnss, pps, drdy = app.proc, app.accel, app.gnss, app.pps, app.drdy
     roots = {"proc": proc, "rec": rec, "rig": rig, "app": app, "accel": accel, "gnss": gnss, "pps": pps,
              "live": live}
     if drdy is not None:
@@ -292,9 +266,7 @@ def run(hours: float, odr_hz: float | None, scenario: str, seed: int, out_dir: P
     if echo:
         print(f"soak: scenario {sc.name}, {sc.part} at {sc.odr_hz:g} Hz, GNSS {sc.gnss_rate_hz:g} Hz, "
               f"{hours:g} h simulated, seed {seed}, sample every {sample_min:g} min, "
-              f"rotation every {rotate_min:g} min, recordings in {out_dir}"
-              + (f"; DIAGNOSTIC: fuser innovations bounded to the last {bound_innovations} steps"
-                 if bound_innovations else ""), flush=True)
+              f"rotation every {rotate_min:g} min, recordings in {out_dir}", flush=True)
         print(_header(), flush=True)
     stop = threading.Event()
     wall0 = time.perf_counter()
@@ -537,9 +509,6 @@ def main(argv=None) -> int:
     ap.add_argument("--jsonl", help="write each sample here as it is taken")
     ap.add_argument("--json", help="write the figures and verdicts here at the end")
     ap.add_argument("--modbus", action="store_true", help="also serve Modbus TCP on 127.0.0.1 (a thread)")
-    ap.add_argument("--bound-innovations", type=int, metavar="N",
-                    help="diagnostic: keep only the fuser's last N steps of innovations (the known leak), "
-                         "to see what else grows; not the appliance as shipped")
     ap.add_argument("--analyze", metavar="JSONL", help="only analyze the samples of an earlier (or running) soak")
     args = ap.parse_args(argv)
 
@@ -570,8 +539,7 @@ def main(argv=None) -> int:
         out_dir = Path(tmp)
     try:
         samples, rec, extra = run(args.hours, args.odr_hz, args.scenario, args.seed, out_dir, sample_min,
-                                  args.rotate_min, Path(args.jsonl) if args.jsonl else None, modbus=args.modbus,
-                                  bound_innovations=args.bound_innovations)
+                                  args.rotate_min, Path(args.jsonl) if args.jsonl else None, modbus=args.modbus)
         print(f"\n{extra['hours']:g} simulated hours in {extra['wall_s']:.0f} s wall "
               f"({extra['hours'] * 3600 / extra['wall_s']:.1f}x real time); samples read {extra['samples_read']}, "
               f"fused {extra['samples_fused']}, dropped {extra['dropped_samples']}; GNSS fixes {extra['fixes']}; "
@@ -583,7 +551,6 @@ def main(argv=None) -> int:
         figs.setdefault("verdicts", {})["recordings complete"] = ok
         figs["recordings"] = rfig
         figs["run"] = extra
-        figs["run"]["bound_innovations"] = args.bound_innovations
         if args.json:
             Path(args.json).write_text(json.dumps(figs, indent=2, default=str) + "\n")
         return 0 if all(figs["verdicts"].values()) and len(figs["verdicts"]) == 5 else 1

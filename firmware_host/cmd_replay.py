@@ -55,11 +55,12 @@ def settings_from_metadata(meta: dict) -> ProcessorSettings:
         flat = {k: json.loads(v) for k, v in cfg.items() if not k.startswith("_")}
         return ProcessorSettings.from_config(validate(_nest(flat), "recorded configuration"))
     try:
+        # what the recording says, the settings' own defaults for the rest
+        given = {k: conv(cfg[k]) for k, conv in (("part", str), ("merge_delay_s", float), ("leap_s", int),
+                                                  ("i2c_clock_hz", float)) if k in cfg}
         return ProcessorSettings(
-            odr_hz=float(cfg["odr_hz"]), part=cfg.get("part", "adxl355"),
-            fusion=FusionConfig(sensor=SENSOR_MODELS[cfg.get("fusion_profile", "adxl355")]),
-            merge_delay_s=float(cfg.get("merge_delay_s", 0.5)), leap_s=int(cfg.get("leap_s", 18)),
-            i2c_clock_hz=float(cfg.get("i2c_clock_hz", 400_000.0)))
+            odr_hz=float(cfg["odr_hz"]),
+            fusion=FusionConfig(sensor=SENSOR_MODELS[cfg.get("fusion_profile", "adxl355")]), **given)
     except (KeyError, ValueError) as exc:
         raise ConfigError(f"the recording's configuration metadata is incomplete ({exc}); "
                           "give --config FILE") from None

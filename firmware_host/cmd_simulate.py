@@ -146,9 +146,28 @@ def make_recorder(out_dir: str, rig: SimRig, sc, args, fsync: bool, clock) -> Re
                     prefix=f"sim-{sc.name}", extra_topics={"/imu/drdy": DRDY_TOPIC})
 
 
-def settings_for(sc) -> ProcessorSettings:
-    return ProcessorSettings(odr_hz=sc.odr_hz, part=sc.part,
-                             fusion=FusionConfig(sensor=SENSOR_MODELS[sc.fusion_profile]))
+def settings_for(sc, rig: SimRig | None = None) -> ProcessorSettings:
+    """The processor's settings for a scenario (and the I2C clock of the rig's bus)."""
+    s = ProcessorSettings(odr_hz=sc.odr_hz, part=sc.part,
+                          fusion=FusionConfig(sensor=SENSOR_MODELS[sc.fusion_profile]))
+    if rig is not None:
+        s.i2c_clock_hz = rig.bus.clock_hz
+    return s
+
+
+def wire(sc, rig: SimRig, rec, live: LiveState | None, on_delivered=None) -> Appliance:
+    """The processor, the supervised devices on the rig's twins, and the loop over them:
+    what ``simulate`` runs, and the soak and the benchmarks with it."""
+    proc = Processor(settings_for(sc, rig), rec, live, truth=rig.truth_height_m,
+                     start_mono_ns=rig.host_now_ns())
+    host = rig.host_now_ns
+    accel = AccelDevice(rig.make_accel, range_g=sc.range_g, odr_hz=sc.odr_hz, clock_ns=host,
+                        on_delivered=on_delivered or rig.on_delivered)
+    gnss = GnssDevice(rig.make_serial_reader(), clock_ns=host)
+    pps = None if rig.capture is not None else EdgeDevice("pps", rig.make_pps, clock_ns=host)
+    # the ADXL345 in FIFO mode has a level, not per-sample edges: FIFO read times only
+    drdy = EdgeDevice("drdy", rig.make_drdy, clock_ns=host) if sc.drdy and sc.part == "adxl355" else None
+    return Appliance(proc, accel, gnss, pps, drdy, clock_ns=host, truth_times=rig.true_sample_times)
 
 
 def main(args) -> int:
@@ -168,18 +187,8 @@ def main(args) -> int:
         export = ModbusExport({"tcp": {"enabled": True, "bind": "127.0.0.1", "port": args.modbus_port},
                                "thresholds_file": ""}, live)
         export.start()
-    settings = settings_for(sc)
-    settings.i2c_clock_hz = rig.bus.clock_hz  # the twin's bus
-    proc = Processor(settings, rec, live, truth=rig.truth_height_m,
-                     start_mono_ns=rig.host_now_ns())
-    host = rig.host_now_ns
-    accel = AccelDevice(rig.make_accel, range_g=sc.range_g, odr_hz=sc.odr_hz, clock_ns=host,
-                        on_delivered=rig.on_delivered)
-    gnss = GnssDevice(rig.make_serial_reader(), clock_ns=host)
-    pps = None if rig.capture is not None else EdgeDevice("pps", rig.make_pps, clock_ns=host)
-    # the ADXL345 in FIFO mode has a level, not per-sample edges: FIFO read times only
-    drdy = EdgeDevice("drdy", rig.make_drdy, clock_ns=host) if sc.drdy and sc.part == "adxl355" else None
-    app = Appliance(proc, accel, gnss, pps, drdy, clock_ns=host, truth_times=rig.true_sample_times)
+    app = wire(sc, rig, rec, live)
+    proc = app.proc
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

@@ -151,6 +151,7 @@ class Processor:
         # order in which raw inputs were processed, recorded with each so replay repeats it
         self.in_seq = 0
         self._edges_rejected_seen = 0
+        self._last_decoder: dict | None = None  # the decoder's counters at the last health report
         self._last_fused_t_gps_ns: int | None = None
         self.samples_overlapped = 0  # samples whose clock-corrected time fell behind the fused stream
         self.first_fused_t_gps_ns: int | None = None
@@ -320,7 +321,7 @@ class Processor:
     # FIFO read. The fuser's output does not depend on how its input is cut.
     hold_accel_s = 0.1
 
-    def _fuse_items(self, items, final: bool = False) -> None:
+    def _fuse_items(self, items) -> None:
         for it in items:
             if isinstance(it, AccelRun):
                 if self.t_ref_gps_ns is None:
@@ -351,18 +352,13 @@ class Processor:
                 except FusionError as exc:
                     self.fusion_errors += 1
                     self._device("fusion", "degraded", str(exc))
-        if final:
-            self._push_held()
 
     def _push_held(self) -> None:
         """Give the fuser the accelerometer runs held so far, as one."""
         if not self._held:
             return
-        if len(self._held) == 1:
-            t_gps, values = self._held[0]
-        else:
-            t_gps = np.concatenate([h[0] for h in self._held])
-            values = np.concatenate([h[1] for h in self._held])
+        t_gps = np.concatenate([h[0] for h in self._held])
+        values = np.concatenate([h[1] for h in self._held])
         self._held = []
         t_s = (t_gps - self.t_ref_gps_ns) * 1e-9
         try:
@@ -547,7 +543,7 @@ class Processor:
     def _decoder_health(self) -> None:
         """The decoder's counters in the gnss entry; corrupt input named as a cause."""
         c = self.decoder.counters.as_dict()
-        last, self._last_decoder = getattr(self, "_last_decoder", None), c
+        last, self._last_decoder = self._last_decoder, c
         g = self.devices.setdefault("gnss", DeviceHealth("degraded", "no data yet"))
         g.extra["decoder"] = c
         if last is None:
@@ -601,7 +597,8 @@ class Processor:
     # ------------------------------------------------------------------ the end
     def finish(self) -> None:
         """End of data: release everything held and smooth the tail."""
-        self._fuse_items(self.merger.flush(), final=True)
+        self._fuse_items(self.merger.flush())
+        self._push_held()
         if self.fuser.ff is not None:
             tail = self.fuser.flush()
             if len(tail):

@@ -94,7 +94,7 @@ class OnlineFuser:
 
     # -- start-up ----------------------------------------------------------------
     def _try_start(self):
-        empty = FusedSeries.concat([])
+        empty = _EMPTY
         ta = np.concatenate(self._pend_a_t) if self._pend_a_t else np.empty(0)
         if len(ta) < 2 or ta[-1] - ta[0] < self.cfg.init_window_s or not self._pend_g:
             return empty, empty
@@ -124,7 +124,7 @@ class OnlineFuser:
     # -- running -----------------------------------------------------------------
     def _advance(self, t: np.ndarray, raw: np.ndarray):
         if len(t) == 0:
-            return FusedSeries.concat([]), FusedSeries.concat([])
+            return _EMPTY, _EMPTY
         if len(self._g_t) == 0 or self._g_t[0] > t[-1]:
             # no GNSS epoch in this chunk: the nodes are the samples themselves
             # (what build_nodes gives without epochs, without its merge)
@@ -226,7 +226,7 @@ class OnlineFuser:
     def flush(self) -> FusedSeries:
         """At the end of the data: smooth and publish everything still held."""
         if self.ff is None:
-            return FusedSeries.concat([])
+            return _EMPTY
         return self._emit(np.inf)
 
     # -- reporting -----------------------------------------------------------------

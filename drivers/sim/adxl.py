@@ -67,6 +67,20 @@ class _Run:
     next_gps_ns: float = -math.inf  # time of sample k_done + 1 (nothing to generate before it)
 
 
+@dataclass
+class _Drawn:
+    """Conversions of one run drawn ahead: samples ``k0 .. k0 + len(times) - 1``."""
+
+    run: _Run
+    k0: int
+    times: np.ndarray  # GPS ns
+    keep: np.ndarray  # not hidden by accel_stuck
+    true: np.ndarray  # (n, 3) true specific force
+    measured: np.ndarray  # (n, 3) with bias, scale and noise
+    enc_key: object = None  # what ``raw`` was encoded for (_encoding_key)
+    raw: np.ndarray | None = None  # (n, bytes per sample) register bytes
+
+
 @dataclass(frozen=True)
 class Delivered:
     """Truth for the samples the host received in full, in the order it got them."""
@@ -91,6 +105,7 @@ class SimAccel:
         self.world = world
         self.address = int(address)
         self._win_cache: dict = {}
+        self._draw: _Drawn | None = None  # conversions drawn ahead (see _drawn)
         self._quiet_until_ns = -math.inf  # nothing to do before this (see _advance)
         self._fault_n = -1  # len(world.faults) when it was computed
         self.name = f"{self.part}@0x{self.address:02x}"
@@ -203,9 +218,7 @@ class SimAccel:
             run = self._open_run()
             if run is not None:
                 nxt = run.next_gps_ns
-            staged = getattr(self, "_staged", None)
-            if staged:
-                nxt = min(nxt, staged[0][0])
+            nxt = min(nxt, self._next_staged_ns())
         now = self._t_gps_ns
         for start, end in self._windows("accel_unplug"):
             if start > now:
@@ -278,29 +291,33 @@ class SimAccel:
     def _drawn(self, run: _Run, k_lo: int, k_hi: int):
         """(times, measured, true, register bytes or None) of samples k_lo..k_hi of ``run``,
         the ones ``accel_stuck`` hides left out."""
-        b = getattr(self, "_draw", None)
-        if b is None or b["run"] is not run or k_lo < b["k0"] or k_hi >= b["k0"] + len(b["times"]):
+        b = self._draw
+        if b is None or b.run is not run or k_lo < b.k0 or k_hi >= b.k0 + len(b.times):
             n = max(k_hi - k_lo + 1, int(self.draw_block_s * 1e9 / run.period_ns))
             times = self._run_times(run, k_lo, k_lo + n - 1)
             true = self._true_force(run, k_lo, k_lo + n - 1)
             # Gauss-Markov bias and scale drift over minutes to hours: one step a block
             self._step_errors(int(times[-1]))
             noise = self.profile.noise_sigma_mps2(self.actual_odr_hz) * self.rng.standard_normal((n, 3))
-            b = self._draw = {"run": run, "k0": k_lo, "times": times, "keep": self._stuck_mask(times),
-                              "true": true, "measured": (1.0 + self._scale) * true + self._bias + noise,
-                              "enc_key": None, "raw": None}
-        i, j = k_lo - b["k0"], k_hi - b["k0"] + 1
-        keep = b["keep"][i:j]
+            b = self._draw = _Drawn(run, k_lo, times, self._stuck_mask(times), true,
+                                    (1.0 + self._scale) * true + self._bias + noise)
+        i, j = k_lo - b.k0, k_hi - b.k0 + 1
+        keep = b.keep[i:j]
         key = self._encoding_key()
         raw = None
         if key is not None:
-            if b["enc_key"] != key:
-                b["raw"], b["enc_key"] = self._encode(b["measured"]), key
-            raw = b["raw"][i:j]
+            if b.raw is None or b.enc_key != key:
+                b.raw, b.enc_key = self._encode(b.measured), key
+            raw = b.raw[i:j]
         if keep.all():
-            return b["times"][i:j], b["measured"][i:j], b["true"][i:j], raw
-        return (b["times"][i:j][keep], b["measured"][i:j][keep], b["true"][i:j][keep],
+            return b.times[i:j], b.measured[i:j], b.true[i:j], raw
+        return (b.times[i:j][keep], b.measured[i:j][keep], b.true[i:j][keep],
                 None if raw is None else raw[keep])
+
+    def _next_staged_ns(self) -> float:
+        """When the next word written after its sample instant enters the FIFO (a part
+        that stages words says; inf: none)."""
+        return math.inf
 
     def _encoding_key(self):
         """What the register bytes of a sample depend on besides its value, when they
@@ -490,6 +507,9 @@ class SimADXL355(SimAccel):
             out[i] = y_prev
         self._hpf_state = (x_prev, y_prev)
         return out
+
+    def _next_staged_ns(self) -> float:
+        return self._staged[0][0] if self._staged else math.inf
 
     def _encoding_key(self):
         hpf = (self.regs[0x28] >> 4) & 0x07
@@ -739,9 +759,7 @@ class SimADXL345(SimAccel):
         return counts.view(np.uint8).reshape(len(measured), 6)
 
     def _push_samples(self, times, measured, true, raw=None) -> None:
-        if raw is None:
-            raw = self._encode(measured)
-        blob = raw.tobytes()
+        blob = raw.tobytes()  # (its encoding key is never None: always made with the drawn block)
         cap, fifo_mode = self._capacity(), (self.regs[0x38] & 0xC0) == rm.ADXL345_FIFO_FIFO
         for i in range(len(times)):
             item = (blob[6 * i: 6 * i + 6], (int(times[i]), true[i], measured[i]))

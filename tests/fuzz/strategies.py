@@ -93,17 +93,11 @@ def chunking(draw, data: bytes) -> list[bytes]:
 
 def mcap_record_offsets(data: bytes) -> list[int]:
     """Offsets of the top-level records of an MCAP file (opcode u8, length u64 LE, body)."""
-    out, i = [], 8  # after the 8-byte magic
-    while i + 9 <= len(data):
-        out.append(i)
-        n = int.from_bytes(data[i + 1:i + 9], "little")
-        if n > len(data):
-            break
-        i += 9 + n
-    return out
+    return _walk(data, 8)  # after the 8-byte magic
 
 
 def _walk(data: bytes, start: int) -> list[int]:
+    """Offsets of the records (opcode u8, length u64 LE, body) from ``start`` on."""
     out, i = [], start
     while i + 9 <= len(data):
         out.append(i)
