@@ -3,6 +3,7 @@
 An *edge source* is anything with::
 
     read_edges(timeout_s: float | None = 0.0) -> list[Edge]   # waits up to timeout_s
+    read_edge_times(timeout_s=0.0) -> np.ndarray             # their t_mono_ns only, int64
     counters -> EdgeCounters                                 # edges, missed
     close()
 
@@ -23,6 +24,8 @@ from dataclasses import dataclass
 from datetime import timedelta
 from typing import Protocol
 
+import numpy as np
+
 from drivers.errors import DeviceNotFound, DriverError
 from drivers.types import Edge
 
@@ -42,6 +45,8 @@ class EdgeSource(Protocol):
     counters: EdgeCounters
 
     def read_edges(self, timeout_s: float | None = 0.0) -> list[Edge]: ...
+
+    def read_edge_times(self, timeout_s: float | None = 0.0) -> np.ndarray: ...
 
     def close(self) -> None: ...
 
@@ -164,6 +169,11 @@ class GpiodEdgeSource:
             self._seq.accept(edge)
             out.append(edge)
         return out
+
+    def read_edge_times(self, timeout_s: float | None = 0.0) -> np.ndarray:
+        """The ``t_mono_ns`` of ``read_edges`` as an int64 array (sequence numbers are
+        still checked): for a line where only the instants matter, such as DRDY."""
+        return np.array([e.t_mono_ns for e in self.read_edges(timeout_s)], dtype=np.int64)
 
     def fileno(self) -> int:
         """For select/poll loops: readable when edges are waiting."""

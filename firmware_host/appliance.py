@@ -18,6 +18,8 @@ import threading
 import time
 from typing import Callable
 
+import numpy as np
+
 from drivers.types import AccelBatch, Edge, RawBytes
 
 from .devices import AccelDevice, DrdyEdges, EdgeDevice, FailedRead, GnssDevice
@@ -59,8 +61,9 @@ class Appliance:
             out.append(("accel", v))
         if self.drdy is not None:
             edges = self.drdy.poll()
-            if edges:
-                out.append(("drdy", DrdyEdges(tuple(e.t_mono_ns for e in edges))))
+            if len(edges):
+                out.append(("drdy", DrdyEdges(edges if self.drdy.times_only
+                                              else np.array([e.t_mono_ns for e in edges], np.int64))))
         for v in self.gnss.poll():
             out.append(("gnss", v))
         if self.pps is not None:

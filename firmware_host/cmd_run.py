@@ -55,7 +55,8 @@ def build(cfg):
     if int(cfg["accel.drdy_line"]) >= 0:
         drdy = EdgeDevice("drdy", lambda: GpiodEdgeSource(cfg["pps.chip"], int(cfg["accel.drdy_line"]),
                                                          event_clock=cfg["pps.event_clock"],
-                                                         consumer="midspan-drdy"))
+                                                         consumer="midspan-drdy"),
+                          times_only=True)
     r = cfg.section("recorder")
     rec = Recorder(r["out_dir"], max_file_bytes=r["max_file_bytes"], max_file_s=r["max_file_s"],
                    min_free_bytes=r["min_free_bytes"], flush_s=r["flush_s"], fsync=r["fsync"],

@@ -166,7 +166,7 @@ def wire(sc, rig: SimRig, rec, live: LiveState | None, on_delivered=None) -> App
     gnss = GnssDevice(rig.make_serial_reader(), clock_ns=host)
     pps = None if rig.capture is not None else EdgeDevice("pps", rig.make_pps, clock_ns=host)
     # the ADXL345 in FIFO mode has a level, not per-sample edges: FIFO read times only
-    drdy = EdgeDevice("drdy", rig.make_drdy, clock_ns=host) if sc.drdy and sc.part == "adxl355" else None
+    drdy = EdgeDevice("drdy", rig.make_drdy, clock_ns=host, times_only=True) if sc.drdy and sc.part == "adxl355" else None
     return Appliance(proc, accel, gnss, pps, drdy, clock_ns=host, truth_times=rig.true_sample_times)
 
 

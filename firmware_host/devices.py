@@ -14,6 +14,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable
 
+import numpy as np
+
 from drivers.errors import DriverError
 from drivers.types import RawBytes
 
@@ -30,11 +32,14 @@ class FailedRead:
     error: str
 
 
+_NO_TIMES = np.zeros(0, dtype=np.int64)
+
+
 @dataclass(frozen=True, slots=True)
 class DrdyEdges:
     """DRDY edges of one poll, host monotonic ns (recorded as one message)."""
 
-    t_mono_ns: tuple[int, ...]
+    t_mono_ns: np.ndarray  # int64
 
 
 @dataclass
@@ -212,11 +217,18 @@ class GnssDevice:
 
 
 class EdgeDevice:
-    """A GPIO edge line (PPS, or the accelerometer's DRDY); reopened with back-off."""
+    """A GPIO edge line (PPS, or the accelerometer's DRDY); reopened with back-off.
+
+    ``poll`` returns the ``Edge`` list of ``read_edges``, or with ``times_only``
+    (DRDY: an edge per conversion, where only the instants are used) the int64
+    array of ``read_edge_times``.
+    """
 
     def __init__(self, name: str, make: Callable[[], object],
-                 clock_ns: Callable[[], int] = time.monotonic_ns, silence_s: float = 2.5):
+                 clock_ns: Callable[[], int] = time.monotonic_ns, silence_s: float = 2.5,
+                 times_only: bool = False):
         self.name = name
+        self.times_only = times_only
         self._make = make
         self._clock = clock_ns
         self.source = None
@@ -226,29 +238,34 @@ class EdgeDevice:
         self._last_edge_ns: int | None = None
         self._opened_ns = 0
 
-    def poll(self) -> list:
+    def poll(self) -> list | np.ndarray:
         now = self._clock()
+        none = _NO_TIMES if self.times_only else []
         if self.source is None:
             if not self.backoff.due(now):
-                return []
+                return none
             try:
                 self.source = self._make()
             except (DriverError, OSError, ValueError) as exc:
                 self.backoff.failed(now)
                 self.health.set(FAILED, str(exc), now)
-                return []
+                return none
             self.backoff.reset()
             self._opened_ns = now
             self.health.set(OK, "", now)  # silence only counts after silence_s
         try:
-            edges = self.source.read_edges(timeout_s=0.0)
+            if self.times_only:
+                edges = self.source.read_edge_times(timeout_s=0.0)
+            else:
+                edges = self.source.read_edges(timeout_s=0.0)
         except (DriverError, OSError, ValueError) as exc:
             self.health.set(FAILED, f"read failed: {exc}", now)
             self.close()
             self.backoff.failed(now)
-            return []
-        if edges:
-            self._last_edge_ns = edges[-1].t_mono_ns
+            return none
+        if len(edges):
+            last = edges[-1]
+            self._last_edge_ns = int(last) if self.times_only else last.t_mono_ns
             self.health.set(OK, "", now)
         elif now - (self._last_edge_ns or self._opened_ns) > self.silence_ns:
             self.health.set(DEGRADED, f"no edge for {(now - (self._last_edge_ns or self._opened_ns)) / 1e9:.0f} s", now)

@@ -156,6 +156,13 @@ class WindowStats:
         self._head = 0       # next write position
         self.count = 0       # valid samples in the buffer
         self.rejected = 0
+        # Sum of squares, max and min per block of the ring, kept up to date by
+        # push: the statistics (asked ten times a second, over a minute at 1 kHz)
+        # then cost a pass over ~sqrt(n) blocks, not over n samples.
+        self._bs = max(1, math.isqrt(n))
+        self._starts = np.arange(0, n, self._bs)
+        nb = len(self._starts)
+        self._bsq, self._bmax, self._bmin = np.zeros(nb), np.zeros(nb), np.zeros(nb)
 
     def push(self, values) -> None:
         x = np.asarray(values, dtype=float).ravel()
@@ -170,28 +177,46 @@ class WindowStats:
             self._buf[:] = x[-self.capacity:]
             self._head = 0
             self.count = self.capacity
+            self._refresh(0, self.capacity)
             return
         end = self._head + n
         if end <= self.capacity:
             self._buf[self._head:end] = x
+            self._refresh(self._head, end)
         else:
             k = self.capacity - self._head
             self._buf[self._head:] = x[:k]
             self._buf[:n - k] = x[k:]
+            self._refresh(self._head, self.capacity)
+            self._refresh(0, n - k)
         self._head = end % self.capacity
         self.count = min(self.capacity, self.count + n)
 
-    def _valid(self) -> np.ndarray:
-        if self.count == self.capacity:
-            return self._buf  # order does not matter for these statistics
-        start = self._head - self.count
-        if start >= 0:
-            return self._buf[start:self._head]
-        return np.concatenate((self._buf[start:], self._buf[:self._head]))
+    def _refresh(self, lo: int, hi: int) -> None:
+        """Recompute the aggregates of the blocks holding buffer positions [lo, hi)."""
+        bs = self._bs
+        b0, b1 = lo // bs, (hi - 1) // bs + 1
+        seg = self._buf[b0 * bs:min(b1 * bs, self.capacity)]
+        at = self._starts[:b1 - b0] if b0 == 0 else self._starts[b0:b1] - b0 * bs
+        self._bsq[b0:b1] = np.add.reduceat(seg * seg, at)
+        self._bmax[b0:b1] = np.maximum.reduceat(seg, at)
+        self._bmin[b0:b1] = np.minimum.reduceat(seg, at)
 
     def stats(self) -> tuple[float, float, float]:
         """(rms_m, p2p_m, peak_m) over the window; NaNs while it is empty."""
         if self.count == 0:
             return _NAN, _NAN, _NAN
-        v = self._valid()
-        return (float(np.sqrt(np.mean(v * v))), float(v.max() - v.min()), float(np.abs(v).max()))
+        if self.count == self.capacity:
+            sq, hi, lo = float(self._bsq.sum()), float(self._bmax.max()), float(self._bmin.min())
+        else:
+            # not yet full: the values are buf[0:count] (the ring has not wrapped)
+            k = self.count // self._bs  # whole blocks
+            tail = self._buf[k * self._bs:self.count]
+            sq = float(self._bsq[:k].sum()) + float(tail @ tail)
+            his = [float(self._bmax[:k].max())] if k else []
+            los = [float(self._bmin[:k].min())] if k else []
+            if len(tail):
+                his.append(float(tail.max()))
+                los.append(float(tail.min()))
+            hi, lo = max(his), min(los)
+        return math.sqrt(sq / self.count), hi - lo, max(hi, -lo)

@@ -268,9 +268,12 @@ def imu_accel(t_gps_ns: Sequence[int], accel_mps2: Any) -> dict:
     t = np.asarray(t_gps_ns, dtype=np.int64)
     if len(t) != len(a):
         raise ValueError(f"imu_accel: {len(t)} times for {len(a)} samples")
-    d = _RES["accel_mps2"]
-    return {"t_gps_ns": t.tolist(), "accel_x_mps2": _ra(a[:, 0], d),
-            "accel_y_mps2": _ra(a[:, 1], d), "accel_z_mps2": _ra(a[:, 2], d)}
+    r = np.round(a, _RES["accel_mps2"])
+    if np.isfinite(r).all():  # (the common case: the three columns in one go)
+        x, y, z = r.T.tolist()
+    else:
+        x, y, z = ([None if not math.isfinite(v) else v for v in col] for col in r.T.tolist())
+    return {"t_gps_ns": t.tolist(), "accel_x_mps2": x, "accel_y_mps2": y, "accel_z_mps2": z}
 
 
 def gnss_raw(t_mono_ns: int, data: bytes, source: str = "gnss") -> dict:

@@ -40,6 +40,9 @@ class FifoDecode:
     tail: bytes = b""  # an X (and Y) at the end whose set continues in the FIFO
 
 
+_WHOLE_SETS = np.array([rm.ADXL355_FIFO_X_MARKER, 0, 0], dtype=np.uint8)
+
+
 def decode_fifo(raw: bytes, carry: bytes = b"") -> FifoDecode:
     """FIFO_DATA bytes (whole 3-byte words) to XYZ counts, re-aligning on the X marker.
 
@@ -51,6 +54,14 @@ def decode_fifo(raw: bytes, carry: bytes = b"") -> FifoDecode:
         raise ValueError(f"ADXL355 FIFO data must be whole 3-byte entries, got {len(raw)} bytes "
                          f"(+{len(carry)} carried)")
     b = np.frombuffer(carry + raw, dtype=np.uint8).reshape(-1, 3)
+    flags = b[:, 2] & (rm.ADXL355_FIFO_X_MARKER | rm.ADXL355_FIFO_EMPTY)
+    if len(b) % 3 == 0 and (flags.reshape(-1, 3) == _WHOLE_SETS).all():
+        # The common read: whole sets, X marked, nothing empty. Each word as the top
+        # three bytes of a big-endian int32: an arithmetic shift by 12 sign-extends
+        # the 20-bit value.
+        w = np.zeros((len(b), 4), dtype=np.uint8)
+        w[:, :3] = b
+        return FifoDecode((w.view(">i4")[:, 0] >> 12).astype(np.int32).reshape(-1, 3), 0, 0, 0, 0)
     empty = (b[:, 2] & rm.ADXL355_FIFO_EMPTY) != 0
     n_valid = int(np.argmax(empty)) if empty.any() else len(b)
     # Everything from the first empty word on is invalid: the FIFO was dry.

@@ -49,7 +49,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from drivers.accel import regmap as rm
-from .i2c_bus import faults_at
 from .profiles import ADXL345 as ADXL345_PROFILE
 from .profiles import ADXL355 as ADXL355_PROFILE
 from .profiles import G0_MPS2, AccelProfile
@@ -384,9 +383,12 @@ class SimAccel:
             k_lo, k_hi = self._k_last(run, lo) + 1, self._k_last(run, hi)
             if k_hi >= k_lo:
                 out.append(self._run_times(run, k_lo, k_hi))
-        times = np.concatenate(out) if out else np.zeros(0, dtype=np.int64)
-        times = times[(times >= t0_gps_ns) & (times < t1_gps_ns)]
-        return times[self._stuck_mask(times)]
+        # (each run's k range is exactly its times in [t0, t1): _k_last is exact)
+        if len(out) == 1:
+            times = out[0]
+        else:
+            times = np.concatenate(out) if out else np.zeros(0, dtype=np.int64)
+        return times[self._stuck_mask(times)] if self._windows("accel_stuck") else times
 
     def take_delivered(self) -> Delivered:
         """Truth of the samples delivered in full since the last call, oldest first."""
@@ -451,6 +453,9 @@ class SimAccel:
             self._at_byte(j + 1)  # a register takes its value once the byte is in
             self._write_reg(self._pointer, value)
             self._pointer = (self._pointer + 1) & 0x3F
+
+
+_AXES = (0, 1, 2)
 
 
 class SimADXL355(SimAccel):
@@ -559,10 +564,9 @@ class SimADXL355(SimAccel):
     def _write_sets(self, times, true, measured, blob: bytes) -> None:
         """``_write_entry`` for each word of each set, in order, without the per-word calls:
         the FIFO keeps the newest ``ADXL355_FIFO_DEPTH`` entries, the rest count as overwritten."""
-        entries = []
-        for i, (t, tr, ms) in enumerate(zip(times.tolist(), true, measured)):
-            rec, b = (t, tr, ms), 9 * i
-            entries += ((blob[b:b + 3], 0, rec), (blob[b + 3:b + 6], 1, rec), (blob[b + 6:b + 9], 2, rec))
+        recs = list(zip(times.tolist(), true, measured))
+        entries = list(zip([blob[b:b + 3] for b in range(0, len(blob), 3)], _AXES * len(recs),
+                           [r for r in recs for _ in _AXES]))
         fifo = self.fifo
         over = len(fifo) + len(entries) - rm.ADXL355_FIFO_DEPTH
         if over > 0:
@@ -644,7 +648,11 @@ class SimADXL355(SimAccel):
         m = (n + 2) // 3
         fifo = self.fifo
         take = min(m, len(fifo))
-        items = [fifo.popleft() for _ in range(take)]
+        if take == len(fifo):
+            items = list(fifo)
+            fifo.clear()
+        else:
+            items = [fifo.popleft() for _ in range(take)]
         self._txn_popped.extend(items)
         data = b"".join([it[0] for it in items])
         if take < m:
@@ -678,6 +686,15 @@ class SimADXL355(SimAccel):
             # in successful transactions with no failed one in between (a set
             # may span two reads): what a correct driver can decode.
             popped, recs = self._stream + self._txn_popped, []
+            n = len(popped)
+            if n % 3 == 0 and [e[1] for e in popped] == list(_AXES * (n // 3)):
+                r = [e[2] for e in popped]
+                # (list equality tests identity first: the same record thrice, in C)
+                if r[0::3] == r[1::3] == r[2::3]:
+                    self._stream = []
+                    self._deliver(r[0::3])
+                    self._txn_popped = []
+                    return
             i = 0
             while i < len(popped) - 2:
                 a, b, c = popped[i], popped[i + 1], popped[i + 2]
@@ -869,4 +886,4 @@ def make_sim_accel(world: World, part: str = "adxl355", address: int | None = No
     return bus, twin
 
 
-__all__ = ["SimAccel", "SimADXL355", "SimADXL345", "Delivered", "make_sim_accel", "faults_at"]
+__all__ = ["SimAccel", "SimADXL355", "SimADXL345", "Delivered", "make_sim_accel"]

@@ -8,11 +8,16 @@ microseconds, lognormal, with rare tens-of-microseconds spikes. Same
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from drivers.types import Edge
 
 from .world import World
+
+_NO_EDGES = np.zeros(0, dtype=np.int64)
+_NO_EDGES.flags.writeable = False
 
 
 class SimDrdySource:
@@ -30,27 +35,34 @@ class SimDrdySource:
         self._rng = world.rng(name)
         self._t_gps_ns = world.t_gps_ns
         self._seq = 0
+        self._log_median = math.log(latency_median_ns)
         self.closed = False
+
+    def read_edge_times(self, timeout_s: float | None = 0.0) -> np.ndarray:
+        """The host monotonic instants (int64 ns) of the edges since the last call, up to
+        the world's time; ``read_edges`` without an ``Edge`` per conversion."""
+        now = self.world.t_gps_ns
+        if now <= self._t_gps_ns:
+            return _NO_EDGES
+        t = self.sensor.drdy_edge_times_gps_ns(self._t_gps_ns, now, pin=self.pin)
+        self._t_gps_ns = now
+        n = len(t)
+        if n == 0:
+            return _NO_EDGES
+        lat = self._rng.lognormal(self._log_median, self.latency_sigma, n)
+        spikes = self._rng.random(n) < self.spike_p
+        if spikes.any():
+            lat[spikes] += self._rng.exponential(self.spike_mean_ns, int(spikes.sum()))
+        mono = self.world.host_mono_ns(t) + lat.astype(np.int64)
+        mono = np.maximum.accumulate(mono)  # the kernel queues events in order
+        self._seq += n
+        return mono
 
     def read_edges(self, timeout_s: float | None = 0.0) -> list[Edge]:
         """Edges of conversions since the last call, up to the world's time."""
-        now = self.world.t_gps_ns
-        if now <= self._t_gps_ns:
-            return []
-        t = self.sensor.drdy_edge_times_gps_ns(self._t_gps_ns, now, pin=self.pin)
-        self._t_gps_ns = now
-        if len(t) == 0:
-            return []
-        lat = self.latency_median_ns * np.exp(self.latency_sigma * self._rng.standard_normal(len(t)))
-        spikes = self._rng.random(len(t)) < self.spike_p
-        lat[spikes] += self._rng.exponential(self.spike_mean_ns, spikes.sum())
-        mono = np.asarray(self.world.host_mono_ns(t), dtype=np.int64) + lat.astype(np.int64)
-        mono = np.maximum.accumulate(mono)  # the kernel queues events in order
-        out = []
-        for m in mono:
-            self._seq += 1
-            out.append(Edge(int(m), self.line_offset, self._seq, self._seq, True))
-        return out
+        mono = self.read_edge_times(timeout_s)
+        s0 = self._seq - len(mono)
+        return [Edge(m, self.line_offset, s, s, True) for s, m in enumerate(mono.tolist(), s0 + 1)]
 
     def close(self) -> None:
         self.closed = True

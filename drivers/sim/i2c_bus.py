@@ -33,7 +33,7 @@ from __future__ import annotations
 import ctypes
 import errno
 import os
-from typing import Iterator, Protocol
+from typing import Protocol
 
 from smbus2 import i2c_msg
 from smbus2.smbus2 import I2C_M_RD
@@ -57,18 +57,19 @@ class SimDevice(Protocol):
     def end(self, ok: bool) -> None: ...
 
 
-def faults_at(world: World, name: str, t_gps_ns: int, address: int | None = None) -> Iterator[Fault]:
-    """Faults of this name active at ``t_gps_ns`` that apply to ``address``."""
+def fault_at(world: World, name: str, t_gps_ns: int, address: int | None = None) -> Fault | None:
+    """The first fault of this name active at ``t_gps_ns`` that applies to ``address``."""
     named = world.faults_named(name)
     if not named:
-        return
+        return None
     t_s = (int(t_gps_ns) - world.t0_gps_ns) * 1e-9
     for f in named:
         if not f.start_s <= t_s < f.end_s:
             continue
         want = f.params.get("address")
         if want is None or address is None or int(want) == int(address):
-            yield f
+            return f
+    return None
 
 
 def _oserror(code: int) -> OSError:
@@ -186,14 +187,14 @@ class SimI2CBus:
         t_start = self.now_gps_ns() + self.latency.entry_ns()
         lengths = [len(op[1]) if op[0] == "w" else op[1] for op in ops]
         dev = self._devices.get(address)
-        unplug = next(faults_at(self.world, "accel_unplug", t_start, address), None)
+        unplug = fault_at(self.world, "accel_unplug", t_start, address)
         if dev is None or unplug is not None or not dev.present(t_start):
             # Only the address byte goes out before the NAK.
             self._finish(t_start, wire_ns([0], self.clock_hz))
             code = unplug.params.get("errno", self.nak_errno) if unplug is not None else self.nak_errno
             raise _oserror(int(code))
         wire = wire_ns(lengths, self.clock_hz)
-        err = next(faults_at(self.world, "i2c_errors", t_start, address), None)
+        err = fault_at(self.world, "i2c_errors", t_start, address)
         if err is not None and self._rng.random() < float(err.params.get("p", 1.0)):
             dev.begin(t_start)
             if self._rng.random() < float(err.params.get("partial_p", 0.5)):

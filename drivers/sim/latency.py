@@ -35,17 +35,33 @@ class HostLatency:
     spike_p: float = 0.002
     spike_min_us: float = 500.0
     spike_mean_us: float = 2000.0
+    # The draws are made this many at a time and handed out one by one: a bus
+    # makes a transaction per register access, and a scalar draw from numpy
+    # costs as much as a block of hundreds.
+    block: int = 512
+
+    def __post_init__(self):
+        self._entry_ns: list[int] = []
+        self._return_ns: list[int] = []
+
+    def _entry_block(self) -> list[int]:
+        us = self.entry_median_us * np.exp(self.entry_sigma * self.rng.standard_normal(self.block))
+        spikes = self.rng.random(self.block) < self.spike_p
+        us[spikes] += self.spike_min_us + self.rng.exponential(self.spike_mean_us, int(spikes.sum()))
+        return (us * 1000.0).astype(np.int64)[::-1].tolist()
 
     def entry_ns(self) -> int:
         """Delay from the driver's clock read before the ioctl to the first bit on the wire."""
-        us = self.entry_median_us * np.exp(self.entry_sigma * self.rng.standard_normal())
-        if self.rng.random() < self.spike_p:
-            us += self.spike_min_us + self.rng.exponential(self.spike_mean_us)
-        return int(us * 1000.0)
+        if not self._entry_ns:
+            self._entry_ns = self._entry_block()
+        return self._entry_ns.pop()
 
     def return_ns(self) -> int:
         """Delay from the last bit on the wire to the driver's clock read after the ioctl."""
-        return int(self.return_median_us * 1000.0 * np.exp(self.return_sigma * self.rng.standard_normal()))
+        if not self._return_ns:
+            ns = self.return_median_us * 1000.0 * np.exp(self.return_sigma * self.rng.standard_normal(self.block))
+            self._return_ns = ns.astype(np.int64)[::-1].tolist()
+        return self._return_ns.pop()
 
 
 class NoLatency:

@@ -138,18 +138,78 @@ class DampedMode:
 
 @dataclass(frozen=True)
 class ModeSum:
-    """Sum of damped modes (a Wilford-like deck)."""
+    """Sum of damped modes (a Wilford-like deck).
+
+    Evaluated for all modes at once (one numpy operation per step over a
+    modes x samples array, not one per mode): the twins and the truth ask
+    for short chunks many times a second, and the cost is per call. The
+    numbers are each :class:`DampedMode`'s, summed.
+    """
 
     modes: Sequence[DampedMode]
 
+    def __post_init__(self):
+        m = tuple(self.modes)
+        col = lambda v: np.array(v, dtype=float)[:, None]  # noqa: E731
+        w = col([2.0 * np.pi * x.freq_hz for x in m])
+        z = col([x.damping_ratio for x in m])
+        ev = [(i, float(s), float(a)) for i, x in enumerate(m) for s, a in x.events]
+        idx = np.array([e[0] for e in ev], dtype=np.int64)
+        object.__setattr__(self, "_p", {
+            "w": w, "phase": col([x.phase_rad for x in m]), "amb": col([x.ambient_amp_m for x in m]),
+            "ev": ev, "ev_w": w[idx], "ev_wd": (w * np.sqrt(1.0 - z ** 2))[idx], "ev_sig": (z * w)[idx],
+            "ev_ramp": col([m[i].ramp_s for i, _, _ in ev]).reshape(-1, 1),
+        })
+
+    def _eval(self, t_s, order: int) -> np.ndarray:
+        t = np.asarray(t_s, dtype=float)
+        p = self._p
+        w = p["w"]
+        ph = w * t.reshape(1, -1) + p["phase"]
+        d = np.sin(ph) if order != 1 else np.cos(ph)
+        out = ((p["amb"] * w ** order) * (d if order != 2 else -d)).sum(axis=0)
+        if p["ev"] and t.size:
+            t_lo, t_hi = float(t.min()), float(t.max())
+            sig_all = p["ev_sig"][:, 0]
+            # an event after the chunk, or one whose free decay has died out (below
+            # e^-60 of its amplitude) over the whole chunk, adds nothing
+            act = [k for k, (_, start, _) in enumerate(p["ev"])
+                   if start <= t_hi and not (t_lo >= start and sig_all[k] * (t_lo - start) > _DECAYED)]
+            if act:
+                start = np.array([p["ev"][k][1] for k in act])[:, None]
+                amp = np.array([p["ev"][k][2] for k in act])[:, None]
+                sig, wd, ramp = p["ev_sig"][act], p["ev_wd"][act], p["ev_ramp"][act]
+                tau = t.reshape(1, -1) - start
+                on = tau >= 0.0
+                tau = np.where(on, tau, 0.0)
+                env = np.exp(-sig * tau)
+                sn = np.sin(wd * tau)
+                u = env * sn
+                e = np.exp(-tau / ramp)
+                g = 1.0 - e
+                if order == 0:
+                    term = g * u
+                else:
+                    cs = np.cos(wd * tau)
+                    g1 = e / ramp
+                    u1 = env * (wd * cs - sig * sn)
+                    if order == 1:
+                        term = g1 * u + g * u1
+                    else:
+                        g2 = -e / ramp ** 2
+                        u2 = env * ((sig * sig - wd * wd) * sn - 2.0 * sig * wd * cs)
+                        term = g2 * u + 2.0 * g1 * u1 + g * u2
+                out = out + np.where(on, amp * term, 0.0).sum(axis=0)
+        return out.reshape(t.shape)
+
     def height_m(self, t_s):
-        return sum((m.height_m(t_s) for m in self.modes), np.zeros_like(np.asarray(t_s, float)))
+        return self._eval(t_s, 0)
 
     def vel_mps(self, t_s):
-        return sum((m.vel_mps(t_s) for m in self.modes), np.zeros_like(np.asarray(t_s, float)))
+        return self._eval(t_s, 1)
 
     def accel_mps2(self, t_s):
-        return sum((m.accel_mps2(t_s) for m in self.modes), np.zeros_like(np.asarray(t_s, float)))
+        return self._eval(t_s, 2)
 
     @property
     def modes_hz(self) -> list[float]:
