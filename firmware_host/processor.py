@@ -156,6 +156,7 @@ class Processor:
         self.samples_overlapped = 0  # samples whose clock-corrected time fell behind the fused stream
         self.first_fused_t_gps_ns: int | None = None
         self._held: list[tuple[np.ndarray, np.ndarray]] = []  # accelerometer runs not yet pushed
+        self._accel_out: list[tuple[np.ndarray, np.ndarray]] = []  # for /imu/accel, not yet written
 
     # ------------------------------------------------------------------ inputs
     def on_accel(self, batch: AccelBatch, true_t_gps_ns: np.ndarray | None = None) -> None:
@@ -210,11 +211,9 @@ class Processor:
             # rate: its times can be tens of ms off (a part 2 % fast drifts 20 ms/s);
             # recorded, not fused, until it locks on FIFO read times or DRDY
             self.samples_unsynced += len(bt)
-            if self.rec is not None:
-                self.rec.write("/imu/accel", int(bt.t_gps_ns[0]), schemas.imu_accel(bt.t_gps_ns, accel3))
+            self._record_accel(bt.t_gps_ns, accel3)
             return
-        if self.rec is not None:
-            self.rec.write("/imu/accel", int(bt.t_gps_ns[0]), schemas.imu_accel(bt.t_gps_ns, accel3))
+        self._record_accel(bt.t_gps_ns, accel3)
         v = self._vertical(accel3)
         if v is None:
             self.samples_unsynced += len(bt)
@@ -224,6 +223,27 @@ class Processor:
                                    gap_before=sum(int(g.n_samples) for g in bt.gaps))
         except TimeSyncError as exc:
             self._device("timesync", "degraded", f"merge refused samples: {exc}")
+
+    # /imu/accel gathers consecutive FIFO reads up to this much data per message:
+    # one MCAP message per read was ~60 a second at 1 kHz, each with its fixed cost
+    record_accel_s = 0.1
+
+    def _record_accel(self, t_gps_ns: np.ndarray | None, accel3: np.ndarray) -> None:
+        if self.rec is None:
+            return
+        if t_gps_ns is not None and len(t_gps_ns):
+            self._accel_out.append((t_gps_ns, accel3))
+            if t_gps_ns[-1] - self._accel_out[0][0][0] < self.record_accel_s * NS:
+                return
+        self._write_accel()
+
+    def _write_accel(self) -> None:
+        if not self._accel_out:
+            return
+        t = np.concatenate([x[0] for x in self._accel_out])
+        a = np.concatenate([x[1] for x in self._accel_out])
+        self._accel_out = []
+        self.rec.write("/imu/accel", int(t[0]), schemas.imu_accel(t, a))
 
     def on_gnss_bytes(self, raw: RawBytes) -> None:
         t0 = time.process_time()
@@ -597,6 +617,8 @@ class Processor:
     # ------------------------------------------------------------------ the end
     def finish(self) -> None:
         """End of data: release everything held and smooth the tail."""
+        if self.rec is not None:
+            self._write_accel()
         self._fuse_items(self.merger.flush())
         self._push_held()
         if self.fuser.ff is not None:

@@ -9,7 +9,7 @@ timebase. Two shapes are used:
 * one value per field per message (``/gnss/fix``, ``/timesync/state``,
   ``/health``, ...): each field is directly a time series in Foxglove;
 * equal-length arrays per message for the 100 Hz-1 kHz sample streams
-  (``/imu/accel``: one message per FIFO read; ``/fusion/state`` and
+  (``/imu/accel``: consecutive FIFO reads, up to 0.1 s; ``/fusion/state`` and
   ``/sim/truth``: one message per run of samples the live smoother
   publishes, ~10 a second): this keeps the MCAP per-message overhead
   (record header + 16-byte index entry, and the writer's per-message CPU)
@@ -84,7 +84,7 @@ TOPICS: dict[str, tuple[str, str, dict, tuple[str, ...]]] = {
         ("t_mono_start_ns", "t_mono_ns", "overrun", "n", "counts"),
     ),
     "/imu/accel": (
-        "midspan.imu.Accel", "Specific force per sample of one FIFO read (equal-length arrays)",
+        "midspan.imu.Accel", "Specific force per sample of consecutive FIFO reads, up to 0.1 s (equal-length arrays)",
         {
             "t_gps_ns": _arr(_num("sample time", "ns", integer=True), "GPS time of each sample [ns]"),
             "accel_x_mps2": _arr(_num("x"), "specific force, sensor x axis [m/s^2]"),

@@ -78,6 +78,8 @@ class _Drawn:
     measured: np.ndarray  # (n, 3) with bias, scale and noise
     enc_key: object = None  # what ``raw`` was encoded for (_encoding_key)
     raw: np.ndarray | None = None  # (n, bytes per sample) register bytes
+    all_kept: bool = True  # keep.all()
+    entries: list | None = None  # a part's FIFO entries of the whole block, made from ``raw``
 
 
 @dataclass(frozen=True)
@@ -105,6 +107,7 @@ class SimAccel:
         self.address = int(address)
         self._win_cache: dict = {}
         self._draw: _Drawn | None = None  # conversions drawn ahead (see _drawn)
+        self._draw_slice: tuple | None = None  # (block, i, j) of the samples _drawn returned last
         self._quiet_until_ns = -math.inf  # nothing to do before this (see _advance)
         self._fault_n = -1  # len(world.faults) when it was computed
         self.name = f"{self.part}@0x{self.address:02x}"
@@ -298,18 +301,22 @@ class SimAccel:
             # Gauss-Markov bias and scale drift over minutes to hours: one step a block
             self._step_errors(int(times[-1]))
             noise = self.profile.noise_sigma_mps2(self.actual_odr_hz) * self.rng.standard_normal((n, 3))
-            b = self._draw = _Drawn(run, k_lo, times, self._stuck_mask(times), true,
-                                    (1.0 + self._scale) * true + self._bias + noise)
+            keep = self._stuck_mask(times)
+            b = self._draw = _Drawn(run, k_lo, times, keep, true,
+                                    (1.0 + self._scale) * true + self._bias + noise, all_kept=bool(keep.all()))
         i, j = k_lo - b.k0, k_hi - b.k0 + 1
-        keep = b.keep[i:j]
         key = self._encoding_key()
         raw = None
         if key is not None:
             if b.raw is None or b.enc_key != key:
-                b.raw, b.enc_key = self._encode(b.measured), key
+                b.raw, b.enc_key, b.entries = self._encode(b.measured), key, None
             raw = b.raw[i:j]
-        if keep.all():
+        if b.all_kept or b.keep[i:j].all():
+            # what _push_samples may take from the block's own entries
+            self._draw_slice = (b, i, j) if raw is not None else None
             return b.times[i:j], b.measured[i:j], b.true[i:j], raw
+        self._draw_slice = None
+        keep = b.keep[i:j]
         return (b.times[i:j][keep], b.measured[i:j][keep], b.true[i:j][keep],
                 None if raw is None else raw[keep])
 
@@ -539,10 +546,17 @@ class SimADXL355(SimAccel):
             self._hpf_state = None  # (no filter running)
         blob = raw.tobytes()
         stagger, staged, now = self.axis_stagger_ns, self._staged, self._gen_t_gps_ns
+        sl, self._draw_slice = self._draw_slice, None
         if not stagger and not staged:
             # Every word of a set enters at the sample instant (<= now): all go
             # straight into the FIFO, so write them in one go.
-            self._write_sets(times, true, measured, blob)
+            if sl is not None and sl[0].raw is not None and len(times) == sl[2] - sl[1]:
+                b, i, j = sl  # these samples are b's i..j-1: its entries, made once per block
+                if b.entries is None:
+                    b.entries = self._entries(b.times, b.true, b.measured, b.raw.tobytes())
+                self._write_fifo(b.entries[3 * i:3 * j])
+            else:
+                self._write_fifo(self._entries(times, true, measured, blob))
             n = len(times)
         else:
             n = 0
@@ -561,12 +575,16 @@ class SimADXL355(SimAccel):
         self._latest = last.tobytes()
         self._data_rdy = True
 
-    def _write_sets(self, times, true, measured, blob: bytes) -> None:
-        """``_write_entry`` for each word of each set, in order, without the per-word calls:
-        the FIFO keeps the newest ``ADXL355_FIFO_DEPTH`` entries, the rest count as overwritten."""
+    @staticmethod
+    def _entries(times, true, measured, blob: bytes) -> list[tuple]:
+        """FIFO entries (3 bytes, axis, sample record) of whole sets, in order."""
         recs = list(zip(times.tolist(), true, measured))
-        entries = list(zip([blob[b:b + 3] for b in range(0, len(blob), 3)], _AXES * len(recs),
-                           [r for r in recs for _ in _AXES]))
+        return list(zip([blob[b:b + 3] for b in range(0, len(blob), 3)], _AXES * len(recs),
+                        [r for r in recs for _ in _AXES]))
+
+    def _write_fifo(self, entries: list[tuple]) -> None:
+        """``_write_entry`` for each entry, in order, without the per-word calls: the
+        FIFO keeps the newest ``ADXL355_FIFO_DEPTH`` entries, the rest count as overwritten."""
         fifo = self.fifo
         over = len(fifo) + len(entries) - rm.ADXL355_FIFO_DEPTH
         if over > 0:

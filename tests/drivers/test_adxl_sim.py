@@ -356,7 +356,7 @@ def test_adxl355_sets_written_in_one_go_equal_word_by_word(before, n_sets):
     blob = rng.integers(0, 256, 9 * n_sets, dtype=np.uint8).tobytes()
     for tw in twins:
         tw.fifo.extend((bytes(3), k % 3, None) for k in range(before))
-    twins[0]._write_sets(times, true, meas, blob)
+    twins[0]._write_fifo(twins[0]._entries(times, true, meas, blob))
     for i in range(n_sets):
         rec = (int(times[i]), true[i], meas[i])
         for axis in range(3):
