@@ -106,6 +106,7 @@ class I2CDevice:
         self.retry_delay_s = float(retry_delay_s)
         self.sleep = sleep or time.sleep
         self.counters = I2CCounters()
+        self._msgs: dict[tuple, list] = {}  # read_many's i2c_msg structures, per reads
 
     @property
     def where(self) -> str:
@@ -132,17 +133,26 @@ class I2CDevice:
                 raise ValueError(f"bad read of {n} bytes at register 0x{reg:02x}")
 
         if self._smbus_only():
-            return self._retry(self._what(reads), lambda: self._smbus_reads(reads))
+            return self._retry(reads, lambda: self._smbus_reads(reads))
 
-        def op():
-            msgs = []
+        key = tuple(map(tuple, reads))
+        msgs = self._msgs.get(key)
+        if msgs is None:
+            # The messages of a read are built once and reused: the kernel fills
+            # the read buffers in place at every ioctl, and a driver polling a
+            # FIFO repeats the same few reads hundreds of times a second.
+            if len(self._msgs) >= 256:
+                self._msgs.clear()
+            msgs = self._msgs[key] = []
             for reg, n in reads:
                 msgs.append(i2c_msg.write(self.address, (reg,)))
                 msgs.append(i2c_msg.read(self.address, n))
+
+        def op():
             self.bus.i2c_rdwr(*msgs)
             return [bytes(m) for m in msgs[1::2]]
 
-        return self._retry(self._what(reads), op)
+        return self._retry(reads, op)
 
     @staticmethod
     def _what(reads: Sequence[tuple[int, int]]) -> str:
@@ -175,13 +185,17 @@ class I2CDevice:
                     lambda: self.bus.write_byte_data(self.address, register, value))
 
     # -- the retry shell ------------------------------------------------------
-    def _retry(self, what: str, op):
+    def _retry(self, what, op):
+        """``op()`` with bounded retry; ``what`` (a phrase, or the reads of read_many)
+        names the operation in the error, and is only formatted then."""
         last: OSError | None = None
         for attempt in range(1, self.max_attempts + 1):
             try:
                 out = op()
             except OSError as e:
                 last = e
+                if not isinstance(what, str):
+                    what = self._what(what)
                 if e.errno in ABSENT_ERRNOS:
                     self.counters.io_errors += 1
                     raise DeviceNotFound(f"{self.where}: no device answers ({errno_name(e.errno)}) "

@@ -209,8 +209,7 @@ class SimRig:
             if data:
                 self.receiver.write(data)
         else:
-            self.receiver.emit_until(t_gps_ns)
-            self.receiver.service_input(t_gps_ns)
+            self.receiver.emit_until(t_gps_ns)  # (it reads what the host wrote first)
 
     def on_delivered(self, batch) -> None:
         """After each FIFO read: the true conversion times of the samples it carried."""
