@@ -186,11 +186,11 @@ class Processor:
             # before the first pulses is declared at ~100 ms sigma)
             if (truth is not None and bt.t_gps_ns is not None and len(truth) == len(bt)
                     and bt.phase_source.value != "nominal" and bt.clock_source.value == "pps"):
-                e_us = (bt.t_gps_ns - truth) * 1e-3
-                self.time_err_sum2 += float(np.sum(e_us * e_us))
-                self.time_err_sum += float(np.sum(e_us))
-                self.time_err_n += len(e_us)
-                self.time_err_max = max(self.time_err_max, float(np.max(np.abs(e_us))))
+                e_ns = (bt.t_gps_ns - truth).astype(np.float64)
+                self.time_err_sum2 += float(e_ns @ e_ns) * 1e-6
+                self.time_err_sum += float(e_ns.sum()) * 1e-3
+                self.time_err_n += len(e_ns)
+                self.time_err_max = max(self.time_err_max, float(np.abs(e_ns).max()) * 1e-3)
         self.cpu_s += time.process_time() - t0
 
     def on_failed_read(self, t_mono_start_ns: int, t_mono_ns: int) -> None:

@@ -337,13 +337,28 @@ def _samples(t_gps_ns: Any, fields: Sequence[tuple[str, Any, int]], extra: Mappi
             continue
         digits = next((d for suffix, d in _EXTRA_RES if k.endswith(suffix)), 9)
         items.append((k, v, digits))
-    for k, v, digits in items:
+    cols, digits = [], []
+    for k, v, d in items:
         a = np.asarray(v, dtype=np.float64)
         if a.ndim == 0:
             a = np.full(n, float(a))
         elif a.shape != (n,):
             raise ValueError(f"{k}: {a.shape[0] if a.ndim == 1 else a.shape} values for {n} sample times")
-        out[k] = _ra(a, digits)
+        cols.append(a)
+        digits.append(d)
+    if not cols:
+        return out
+    # every field rounded and listed in one go (the stream's ~10 messages a
+    # second at 1 kHz carry ~100 samples of seven fields each)
+    if len(set(digits)) == 1:
+        r = np.round(np.stack(cols), digits[0])
+    else:
+        r = np.stack([np.round(a, d) for a, d in zip(cols, digits)])
+    lists = r.tolist()
+    if not np.isfinite(r).all():
+        lists = [[None if not math.isfinite(x) else x for x in row] for row in lists]
+    for (k, _v, _d), row in zip(items, lists):
+        out[k] = row
     return out
 
 

@@ -80,6 +80,7 @@ class _Drawn:
     raw: np.ndarray | None = None  # (n, bytes per sample) register bytes
     all_kept: bool = True  # keep.all()
     entries: list | None = None  # a part's FIFO entries of the whole block, made from ``raw``
+    blob: bytes | None = None  # raw.tobytes(), with ``entries``
 
 
 @dataclass(frozen=True)
@@ -540,23 +541,28 @@ class SimADXL355(SimAccel):
         return raw.reshape(len(measured), 9)
 
     def _push_samples(self, times, measured, true, raw=None) -> None:
+        stagger, staged, now = self.axis_stagger_ns, self._staged, self._gen_t_gps_ns
+        sl, self._draw_slice = self._draw_slice, None
+        if (raw is not None and not stagger and not staged and sl is not None
+                and sl[0].raw is not None and len(times) == sl[2] - sl[1]):
+            # These samples are the drawn block's i..j-1, and every word of a set
+            # enters at the sample instant (<= now): the block's own entries, made
+            # once per block, go straight into the FIFO.
+            b, i, j = sl
+            if b.entries is None:
+                b.blob = b.raw.tobytes()
+                b.entries = self._entries(b.times, b.true, b.measured, b.blob)
+            self._write_fifo(b.entries[3 * i:3 * j])
+            self._hpf_state = None  # (no filter running)
+            self._set_latest(b.blob[9 * (j - 1):9 * j])
+            return
         if raw is None:
             raw = self._encode(self._high_pass(measured))
         else:
             self._hpf_state = None  # (no filter running)
         blob = raw.tobytes()
-        stagger, staged, now = self.axis_stagger_ns, self._staged, self._gen_t_gps_ns
-        sl, self._draw_slice = self._draw_slice, None
         if not stagger and not staged:
-            # Every word of a set enters at the sample instant (<= now): all go
-            # straight into the FIFO, so write them in one go.
-            if sl is not None and sl[0].raw is not None and len(times) == sl[2] - sl[1]:
-                b, i, j = sl  # these samples are b's i..j-1: its entries, made once per block
-                if b.entries is None:
-                    b.entries = self._entries(b.times, b.true, b.measured, b.raw.tobytes())
-                self._write_fifo(b.entries[3 * i:3 * j])
-            else:
-                self._write_fifo(self._entries(times, true, measured, blob))
+            self._write_fifo(self._entries(times, true, measured, blob))
             n = len(times)
         else:
             n = 0
@@ -570,9 +576,11 @@ class SimADXL355(SimAccel):
                     staged.append((t_entry, entry))
                 else:
                     self._write_entry(entry)
-        last = raw[-1].copy()
-        last[2] &= 0xF0  # XDATA1 has no marker bit
-        self._latest = last.tobytes()
+        self._set_latest(blob[-9:])
+
+    def _set_latest(self, last_set: bytes) -> None:
+        """The newest set into the data registers (XDATA1 has no marker bit)."""
+        self._latest = last_set[:2] + bytes((last_set[2] & 0xF0,)) + last_set[3:]
         self._data_rdy = True
 
     @staticmethod

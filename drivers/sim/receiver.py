@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import datetime as dt
 import errno
+import math
 import os
 import tempfile
 import threading
@@ -159,6 +160,7 @@ class SimReceiver:
         # (t_gps_ns, true height, solution) of recent epochs, for scoring and tests:
         # the last 10 min at 10 Hz, full within a soak's warm-up rather than growing
         self.truth: deque[tuple[int, float, str]] = deque(maxlen=6_000)
+        self._truth_cache: tuple | None = None  # (motion, {epoch t_gps_ns: its height})
         self.config_frames: list = []  # parsed UBX config messages received
         self.rtcm_frames_in = 0
         self.rtcm_bytes_in = 0
@@ -276,8 +278,20 @@ class SimReceiver:
 
     def true_height_m(self, t_gps_ns: int) -> float:
         """The antenna's true ellipsoidal height at a GPS time."""
-        t_s = float(self.world.t_s(t_gps_ns))
-        return self.base_height_m + self.lever_m + float(self.world.motion.height_m(np.array([t_s]))[0])
+        return self.base_height_m + self.lever_m + self._motion_m(int(t_gps_ns))
+
+    # The deck's motion at the epochs is evaluated this many epochs ahead in one
+    # call: its cost is per call, and the epochs to come are known (the rate).
+    truth_block = 10
+
+    def _motion_m(self, t_gps_ns: int) -> float:
+        c = self._truth_cache
+        motion = self.world.motion
+        if c is None or c[0] is not motion or t_gps_ns not in c[1]:
+            t = t_gps_ns + self._period_ns * np.arange(self.truth_block, dtype=np.int64)
+            h = motion.height_m(self.world.t_s(t))
+            c = self._truth_cache = (motion, dict(zip(t.tolist(), h.tolist())))
+        return c[1][t_gps_ns]
 
     def epoch_bytes(self, t_gps_ns: int) -> bytes:
         """All bytes the receiver sends for the epoch at ``t_gps_ns`` (faults applied)."""
@@ -286,7 +300,7 @@ class SimReceiver:
             return b""
         model, label = self._model(t_s)
         truth = self.true_height_m(t_gps_ns)
-        mp = self.multipath_amp_m * np.sin(2 * np.pi * t_s / self.multipath_period_s + self._mp_phase)
+        mp = self.multipath_amp_m * math.sin(2 * math.pi * t_s / self.multipath_period_s + self._mp_phase)
         if model is FLOAT:
             self._float_bias_m += float(self._rng.normal(0, 0.004))
         else:
