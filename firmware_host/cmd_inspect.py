@@ -133,7 +133,7 @@ def report(paths: list[str], cutoff_hz: float) -> tuple[dict, dict]:
                   for r in reports],
         "duration_s": summ.duration_s,
         "topics": {t: {"count": s.count, "rate_hz": round(s.rate_hz, 3), "missing": s.missing,
-                       **_sample_counts(t, data)}
+                       "missing_before": s.missing_before, **_sample_counts(t, data)}
                    for t, s in sorted(summ.topics.items())},
         "accel_gaps": gaps(data["acc_t"]),
         "fusion_gaps": gaps(data["fus_t"]),
@@ -189,6 +189,11 @@ def print_report(r: dict) -> None:
             rate = s["sample_rate_hz"]
             extra = f"{s['samples']:>10}" + (f"{rate:>10.2f}" if rate is not None else f"{'-':>10}")
         print(f"{t:<18}{s['count']:>10}{s['rate_hz']:>10.2f}{s['missing']:>9}{extra}")
+    before = {t: s["missing_before"] for t, s in r["topics"].items() if s.get("missing_before")}
+    if before:
+        print("  missing before the first message read (an earlier file of the run not given, or "
+              "dropped before anything was written): "
+              + ", ".join(f"{t} {n}" for t, n in before.items()))
     g = r["accel_gaps"]
     print(f"accelerometer gaps: {g['count']} ({g['missing_samples']} samples, longest {g['longest_s']:.3f} s); "
           f"dropped samples reported: {r['dropped_samples']}")

@@ -71,6 +71,9 @@ class TopicSummary:
     # messages the recorder numbered but that are not in the files (dropped on a
     # full or read-only disk, lost in a failed chunk, or in a file not given)
     missing: int = 0
+    # of those, the ones numbered before the first message of a recorder run that
+    # was read (an earlier file not given, or dropped before anything was written)
+    missing_before: int = 0
     _last_seq: int = 0
 
     @property
@@ -112,6 +115,7 @@ class RecordingSummary:
             "duration_s": self.duration_s,
             "first_log_ns": self.first_log_ns, "last_log_ns": self.last_log_ns,
             "topics": {t: {"count": s.count, "rate_hz": s.rate_hz, "missing": s.missing,
+                           "missing_before": s.missing_before,
                            "first_log_ns": s.first_log_ns,
                            "last_log_ns": s.last_log_ns, "payload_bytes": s.payload_bytes}
                        for t, s in sorted(self.topics.items())},
@@ -313,7 +317,13 @@ def summarize(paths: str | os.PathLike | Iterable[str | os.PathLike], *,
             s.payload_bytes += len(rec.data)
             if rec.sequence > s._last_seq + 1 and s._last_seq:
                 s.missing += rec.sequence - s._last_seq - 1
-            s._last_seq = rec.sequence  # a lower number: a new recorder run started over
+            elif rec.sequence > 1 and rec.sequence <= s._last_seq or not s._last_seq:
+                # the first message of a recorder run read here (a lower number: a
+                # new run started over); numbers 1 .. sequence - 1 are not here
+                lead = max(0, rec.sequence - 1)  # (a writer that does not number: 0)
+                s.missing += lead
+                s.missing_before += lead
+            s._last_seq = rec.sequence
             t = rec.log_time
             if s.first_log_ns is None or t < s.first_log_ns:
                 s.first_log_ns = t

@@ -109,6 +109,7 @@ class SimAccel:
         self._win_cache: dict = {}
         self._draw: _Drawn | None = None  # conversions drawn ahead (see _drawn)
         self._draw_slice: tuple | None = None  # (block, i, j) of the samples _drawn returned last
+        self._tf_cache: tuple | None = None  # the true force computed ahead (see _true_force)
         self._quiet_until_ns = -math.inf  # nothing to do before this (see _advance)
         self._fault_n = -1  # len(world.faults) when it was computed
         self.name = f"{self.part}@0x{self.address:02x}"
@@ -344,7 +345,7 @@ class SimAccel:
     def _true_force(self, run: _Run, k_lo: int, k_hi: int) -> np.ndarray:
         """The world's specific force at samples k_lo..k_hi of ``run``, (n, 3)."""
         w = self.world
-        c = getattr(self, "_tf_cache", None)
+        c = self._tf_cache
         if (c is None or c[0] is not run or c[1] is not w.motion or c[2] != (w.tilt_rad, w.gravity_mps2)
                 or k_lo < c[3] or k_hi >= c[3] + len(c[4])):
             n = max(k_hi - k_lo + 1, int(self.truth_block_s * 1e9 / run.period_ns))

@@ -133,3 +133,29 @@ def test_folder_expansion_and_raw_payload_decoding(tmp_path):
     with pytest.raises(ValueError, match="n_bytes says 5"):
         schemas.raw_bytes_data(bad)
     assert mcap_read.expand_paths(tmp_path) == [str(p) for p in sorted(tmp_path.glob("*.mcap"))]
+
+
+def test_messages_numbered_before_the_first_one_read_count_as_missing(tmp_path):
+    """A later file alone (its run's earlier file not given) and a run whose first
+    messages were dropped: the numbers before the first message read are missing
+    too, and said to be before it; a run that starts over at 1 adds none."""
+    rec = _record(tmp_path / "rot", 6.0, max_file_s=2.0)
+    first, *later = rec.files
+    whole = mcap_read.summarize(rec.files).topics["/gnss/fix"]
+    assert whole.missing == 0 and whole.missing_before == 0
+    alone = mcap_read.summarize(later).topics["/gnss/fix"]
+    n_first = mcap_read.summarize([first]).topics["/gnss/fix"].count
+    assert n_first > 0 and alone.missing == alone.missing_before == n_first
+    # two runs, the second's first two fixes dropped (a full disk at its start)
+    runs = tmp_path / "runs"
+    _record(runs / "a", 1.0)
+    with Recorder(runs / "b", clock=Clock()) as rec_b:
+        for k in range(5):
+            t = T0 + (10 + k) * NS
+            if k >= 2:
+                rec_b.write("/gnss/fix", t, {"t_gps_ns": t, "fix_type": "rtk_fixed", "height_m": 50.0,
+                                             "sigma_v_m": 0.01})
+            else:
+                rec_b._drop("/gnss/fix")  # what a write on a full disk does to the numbering
+    both = mcap_read.summarize([runs / "a", runs / "b"]).topics["/gnss/fix"]
+    assert both.missing == both.missing_before == 2
