@@ -414,8 +414,8 @@ class SimAccel:
         if not records:
             return
         self._deliv_t.append(np.array([r[0] for r in records], dtype=np.int64))
-        self._deliv_true.append(np.array([r[1] for r in records]).reshape(-1, 3))
-        self._deliv_meas.append(np.array([r[2] for r in records]).reshape(-1, 3))
+        self._deliv_true.append(np.array([r[1] for r in records], dtype=np.float64).reshape(-1, 3))
+        self._deliv_meas.append(np.array([r[2] for r in records], dtype=np.float64).reshape(-1, 3))
         self._deliv_n += len(records)
         while self._deliv_n > self.truth_limit and len(self._deliv_t) > 1:
             n = len(self._deliv_t.pop(0))
@@ -587,7 +587,7 @@ class SimADXL355(SimAccel):
     @staticmethod
     def _entries(times, true, measured, blob: bytes) -> list[tuple]:
         """FIFO entries (3 bytes, axis, sample record) of whole sets, in order."""
-        recs = list(zip(times.tolist(), true, measured))
+        recs = list(zip(times.tolist(), true.tolist(), measured.tolist()))
         return list(zip([blob[b:b + 3] for b in range(0, len(blob), 3)], _AXES * len(recs),
                         [r for r in recs for _ in _AXES]))
 
@@ -805,8 +805,8 @@ class SimADXL345(SimAccel):
     def _push_samples(self, times, measured, true, raw=None) -> None:
         blob = raw.tobytes()  # (its encoding key is never None: always made with the drawn block)
         cap, fifo_mode = self._capacity(), (self.regs[0x38] & 0xC0) == rm.ADXL345_FIFO_FIFO
-        for i in range(len(times)):
-            item = (blob[6 * i: 6 * i + 6], (int(times[i]), true[i], measured[i]))
+        for i, rec in enumerate(zip(times.tolist(), true.tolist(), measured.tolist())):
+            item = (blob[6 * i: 6 * i + 6], rec)
             if len(self.fifo) >= cap:
                 if fifo_mode:  # FIFO mode stops collecting when full
                     self._ovr = True
