@@ -71,6 +71,9 @@ class DampedMode:
 
     ``events`` are (start_s, amp_m) pairs: at ``start_s`` the mode is kicked
     into a damped free vibration of amplitude ``amp_m`` (people jumping).
+    The excitation builds up over ``ramp_s`` (position and velocity are
+    continuous at the start, the acceleration steps: a real excitation,
+    sampled). Evaluated as a :class:`ModeSum` of itself.
     """
 
     freq_hz: float
@@ -81,59 +84,14 @@ class DampedMode:
 
     ramp_s: float = 0.5  # the excitation builds up over this time constant (no velocity step)
 
-    def _eval(self, t, order):
-        w = 2.0 * np.pi * self.freq_hz
-        ph = w * t + self.phase_rad
-        d = [np.sin, np.cos, lambda x: -np.sin(x)][order]
-        out = self.ambient_amp_m * w ** order * d(ph)
-        wd = w * np.sqrt(1.0 - self.damping_ratio ** 2)
-        sig = self.damping_ratio * w
-        for start_s, amp_m in self.events:
-            tau = t - start_s
-            on = tau >= 0.0
-            # The twins ask for short chunks, almost always wholly before or
-            # wholly after an event: skip the masking then (same numbers).
-            all_on = bool(on.all()) if np.ndim(on) else bool(on)
-            if not all_on and not on.any():
-                out = out + 0.0  # what adding the masked-out term gives (-0.0 becomes 0.0)
-                continue
-            if all_on and sig * float(np.min(tau)) > _DECAYED:
-                # the free decay has died out (below e^-60 of its amplitude, under
-                # 1e-20 m/s^2): leave it out, or its cost would stay for the rest of the run
-                out = out + 0.0
-                continue
-            if not all_on:
-                tau = np.where(on, tau, 0.0)
-            env = np.exp(-sig * tau)
-            s, c = np.sin(wd * tau), np.cos(wd * tau)
-            # free decay u = e^{-sig tau} sin(wd tau) and its derivatives
-            u = env * s
-            # shaped by g = 1 - e^{-tau/ramp}: position and velocity are continuous
-            # at the start, the acceleration steps (a real excitation, sampled)
-            e = np.exp(-tau / self.ramp_s)
-            g = 1.0 - e
-            if order == 0:
-                term = g * u
-            else:
-                g1 = e / self.ramp_s
-                u1 = env * (wd * c - sig * s)
-                if order == 1:
-                    term = g1 * u + g * u1
-                else:
-                    g2 = -e / self.ramp_s ** 2
-                    u2 = env * ((sig * sig - wd * wd) * s - 2.0 * sig * wd * c)
-                    term = g2 * u + 2.0 * g1 * u1 + g * u2
-            out = out + (amp_m * term if all_on else np.where(on, amp_m * term, 0.0))
-        return out
-
     def height_m(self, t_s):
-        return self._eval(np.asarray(t_s, dtype=float), 0)
+        return ModeSum((self,)).height_m(t_s)
 
     def vel_mps(self, t_s):
-        return self._eval(np.asarray(t_s, dtype=float), 1)
+        return ModeSum((self,)).vel_mps(t_s)
 
     def accel_mps2(self, t_s):
-        return self._eval(np.asarray(t_s, dtype=float), 2)
+        return ModeSum((self,)).accel_mps2(t_s)
 
 
 @dataclass(frozen=True)
@@ -142,23 +100,22 @@ class ModeSum:
 
     Evaluated for all modes at once (one numpy operation per step over a
     modes x samples array, not one per mode): the twins and the truth ask
-    for short chunks many times a second, and the cost is per call. The
-    numbers are each :class:`DampedMode`'s, summed.
+    for short chunks many times a second, and the cost is per call.
     """
 
     modes: Sequence[DampedMode]
 
     def __post_init__(self):
         m = tuple(self.modes)
-        col = lambda v: np.array(v, dtype=float)[:, None]  # noqa: E731
+        col = lambda v: np.array(v, dtype=float).reshape(-1, 1)  # noqa: E731
         w = col([2.0 * np.pi * x.freq_hz for x in m])
         z = col([x.damping_ratio for x in m])
         ev = [(i, float(s), float(a)) for i, x in enumerate(m) for s, a in x.events]
         idx = np.array([e[0] for e in ev], dtype=np.int64)
         object.__setattr__(self, "_p", {
             "w": w, "phase": col([x.phase_rad for x in m]), "amb": col([x.ambient_amp_m for x in m]),
-            "ev": ev, "ev_w": w[idx], "ev_wd": (w * np.sqrt(1.0 - z ** 2))[idx], "ev_sig": (z * w)[idx],
-            "ev_ramp": col([m[i].ramp_s for i, _, _ in ev]).reshape(-1, 1),
+            "ev": ev, "ev_wd": (w * np.sqrt(1.0 - z ** 2))[idx], "ev_sig": (z * w)[idx],
+            "ev_ramp": col([m[i].ramp_s for i, _, _ in ev]),
         })
 
     def _eval(self, t_s, order: int) -> np.ndarray:
@@ -172,35 +129,42 @@ class ModeSum:
             t_lo, t_hi = float(t.min()), float(t.max())
             sig_all = p["ev_sig"][:, 0]
             # an event after the chunk, or one whose free decay has died out (below
-            # e^-60 of its amplitude) over the whole chunk, adds nothing
+            # e^-60 of its amplitude, under 1e-20 m/s^2) over the whole chunk, adds
+            # nothing: left out, or its cost would stay for the rest of a run
             act = [k for k, (_, start, _) in enumerate(p["ev"])
                    if start <= t_hi and not (t_lo >= start and sig_all[k] * (t_lo - start) > _DECAYED)]
             if act:
-                start = np.array([p["ev"][k][1] for k in act])[:, None]
-                amp = np.array([p["ev"][k][2] for k in act])[:, None]
-                sig, wd, ramp = p["ev_sig"][act], p["ev_wd"][act], p["ev_ramp"][act]
-                tau = t.reshape(1, -1) - start
-                on = tau >= 0.0
-                tau = np.where(on, tau, 0.0)
-                env = np.exp(-sig * tau)
-                sn = np.sin(wd * tau)
-                u = env * sn
-                e = np.exp(-tau / ramp)
-                g = 1.0 - e
-                if order == 0:
-                    term = g * u
-                else:
-                    cs = np.cos(wd * tau)
-                    g1 = e / ramp
-                    u1 = env * (wd * cs - sig * sn)
-                    if order == 1:
-                        term = g1 * u + g * u1
-                    else:
-                        g2 = -e / ramp ** 2
-                        u2 = env * ((sig * sig - wd * wd) * sn - 2.0 * sig * wd * cs)
-                        term = g2 * u + 2.0 * g1 * u1 + g * u2
-                out = out + np.where(on, amp * term, 0.0).sum(axis=0)
-        return out.reshape(t.shape)
+                out = out + self._free_decays(t, order, act).sum(axis=0)
+        return out.reshape(t.shape)[()]  # (a scalar for a scalar time)
+
+    def _free_decays(self, t: np.ndarray, order: int, act: list[int]) -> np.ndarray:
+        """The excited free vibrations of events ``act``, (events, samples): the decay
+        u = e^{-sig tau} sin(wd tau) shaped by g = 1 - e^{-tau/ramp}, and its derivatives."""
+        p = self._p
+        start = np.array([p["ev"][k][1] for k in act]).reshape(-1, 1)
+        amp = np.array([p["ev"][k][2] for k in act]).reshape(-1, 1)
+        sig, wd, ramp = p["ev_sig"][act], p["ev_wd"][act], p["ev_ramp"][act]
+        tau = t.reshape(1, -1) - start
+        on = tau >= 0.0
+        tau = np.where(on, tau, 0.0)
+        env = np.exp(-sig * tau)
+        sn = np.sin(wd * tau)
+        u = env * sn
+        e = np.exp(-tau / ramp)
+        g = 1.0 - e
+        if order == 0:
+            term = g * u
+        else:
+            cs = np.cos(wd * tau)
+            g1 = e / ramp
+            u1 = env * (wd * cs - sig * sn)
+            if order == 1:
+                term = g1 * u + g * u1
+            else:
+                g2 = -e / ramp ** 2
+                u2 = env * ((sig * sig - wd * wd) * sn - 2.0 * sig * wd * cs)
+                term = g2 * u + 2.0 * g1 * u1 + g * u2
+        return np.where(on, amp * term, 0.0)
 
     def height_m(self, t_s):
         return self._eval(t_s, 0)
