@@ -33,6 +33,7 @@ class FailedRead:
 
 
 _NO_TIMES = np.zeros(0, dtype=np.int64)
+_NO_TIMES.flags.writeable = False
 
 
 @dataclass(frozen=True, slots=True)
