@@ -67,6 +67,9 @@ sys.path.insert(0, str(ROOT))
 from firmware_host import cli  # noqa: E402
 from firmware_host.appliance import Appliance  # noqa: E402
 
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from soak import reference_ms  # noqa: E402  (the soak's machine-load probe)
+
 STAGES = ("twins", "drivers", "decoding", "timesync", "fusion", "recorder", "glue")
 _RULES = (
     ("drivers/sim/", "twins"), ("firmware_host/sim_rig.py", "twins"),
@@ -202,7 +205,10 @@ def main() -> int:
             continue
         if args.warmup_s > 0:
             run_case(extra, args.warmup_s, profile=False)
-        runs = [run_case(extra, durations[name], profile=False) for _ in range(max(1, args.repeat))]
+        runs = []
+        for _ in range(max(1, args.repeat)):
+            ref = min(reference_ms() for _ in range(3))
+            runs.append({**run_case(extra, durations[name], profile=False), "ref_ms": ref})
         plain = min(runs, key=lambda r: r["summary"]["cpu_s"])
         peak_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
         prof = run_case(extra, min(args.profile_s, durations[name]), profile=True)
@@ -226,6 +232,7 @@ def main() -> int:
             "samples_read": s["samples_read"], "gnss_fixes": s["gnss_fixes"],
             "recorder_messages": sum(s["recorder"]["messages"].values()),
             "fused_rms_m": s["fused_rms_m"], "dropped_samples": s["dropped_samples"],
+            "reference_ms": plain["ref_ms"], "reference_ms_all_runs": [r["ref_ms"] for r in runs],
         }
         results[name] = r
         print(f"{name}: {dur:g} simulated s")
@@ -237,6 +244,9 @@ def main() -> int:
               + "  ".join(f"{k} {per_ds_ms[k]:.2f}" for k in (*STAGES, "other") if per_ds_ms[k] >= 0.005))
         print(f"  peak RSS {r['peak_rss_mib']:.0f} MiB (before the loop {r['rss_before_loop_mib']:.0f} MiB); "
               f"{r['samples_read']} samples, {r['gnss_fixes']} fixes, {r['recorder_messages']} messages recorded")
+        refs = r["reference_ms_all_runs"]
+        print(f"  machine check: the reference workload took {r['reference_ms']:.1f} ms before the kept run "
+              f"({min(refs):.1f}-{max(refs):.1f} over the runs; ~30 on this machine when quiet)")
         sys.stdout.flush()
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2) + "\n")
