@@ -32,7 +32,14 @@ def pack_params(cfg: FusionConfig, b_anchor: float, f_anchor: float = 0.0) -> np
 
 
 class NodeStore:
-    """Growable per-node arrays of a forward pass (drop the oldest with ``drop``)."""
+    """Growable per-node arrays of a forward pass (drop the oldest with ``drop``).
+
+    The attributes (``t``, ``x``, ``P``, ...) are views that start at the oldest
+    node kept: ``drop`` moves that start instead of copying what is kept to the
+    front (the live smoother drops a block ten times a second while keeping
+    seconds of nodes), and ``reserve`` moves the kept nodes to the front only
+    when the space after them runs out.
+    """
 
     FIELDS = {"t": (), "kind": (), "x": (N_STATES,), "P": (N_STATES, N_STATES), "upd": (),
               "y": (), "S": (), "K": (N_STATES,), "phi": (ekf.N_PHI,)}
@@ -40,32 +47,56 @@ class NodeStore:
 
     def __init__(self, capacity: int = 1024):
         self.n = 0
+        self._lo = 0  # index in the buffers of node 0
+        self._bufs: dict[str, np.ndarray] = {}
         self._alloc(max(int(capacity), 16))
 
     def _alloc(self, cap: int) -> None:
-        old = {k: getattr(self, k) for k in self.FIELDS} if self.n else {}
+        """New buffers of ``cap`` nodes, the kept ones at the front."""
+        lo, n = self._lo, self.n
         for k, shape in self.FIELDS.items():
             arr = np.zeros((cap,) + shape, dtype=self.DTYPES.get(k, np.float64))
-            if k in old:
-                arr[: self.n] = old[k][: self.n]
-            setattr(self, k, arr)
+            old = self._bufs.get(k)
+            if old is not None and n:
+                arr[:n] = old[lo:lo + n]
+            self._bufs[k] = arr
         self.capacity = cap
+        self._lo = 0
+        self._views()
+
+    def _views(self) -> None:
+        lo = self._lo
+        for k, buf in self._bufs.items():
+            setattr(self, k, buf[lo:])
 
     def reserve(self, m: int) -> int:
         """Make room for ``m`` more nodes; returns the index of the first."""
-        if self.n + m > self.capacity:
-            self._alloc(max(2 * self.capacity, self.n + m))
+        if self._lo + self.n + m > self.capacity:
+            # what is kept fills at most half the buffers after a move, so moves are
+            # rare: at least half a buffer of nodes is dropped between two
+            if self.n + m <= self.capacity // 2:
+                self._compact()
+            else:
+                self._alloc(max(2 * self.capacity, 2 * (self.n + m)))
         return self.n
+
+    def _compact(self) -> None:
+        """Move the kept nodes to the front of the buffers."""
+        lo, n = self._lo, self.n
+        if lo:
+            for buf in self._bufs.values():
+                buf[:n] = buf[lo:lo + n]
+            self._lo = 0
+            self._views()
 
     def drop(self, m: int) -> None:
         """Forget the oldest ``m`` nodes."""
         if m <= 0:
             return
-        keep = self.n - m
-        for k in self.FIELDS:
-            arr = getattr(self, k)
-            arr[:keep] = arr[m: self.n]
-        self.n = keep
+        m = min(m, self.n)
+        self._lo += m
+        self.n -= m
+        self._views()
 
 
 class ForwardFilter:

@@ -113,3 +113,41 @@ def test_an_appliance_keeps_only_the_newest_innovations(trial):
     inn = fz.innovations()
     assert 50 <= len(inn.time_s) <= 100 + 20  # bounded, not every epoch of the run
     assert inn.time_s[-1] > d.t_gnss_s[-1] - 3.0  # and the newest are the ones kept
+
+
+def test_node_store_keeps_its_nodes_in_order_through_drops_moves_and_growth():
+    """drop() moves the start, reserve() moves the kept nodes to the front or grows:
+    every field of every kept node stays as written, at its index from 0."""
+    from fusion.passes import NodeStore
+
+    rng = np.random.default_rng(3)
+    st = NodeStore(16)
+    model: list[float] = []  # the t of each kept node, oldest first
+    k = max_live = 0
+    for _ in range(400):
+        if rng.random() < 0.55:
+            m = int(rng.integers(1, 40))
+            i0 = st.reserve(m)
+            assert i0 == st.n == len(model)
+            ts = np.arange(k, k + m, dtype=float)
+            st.t[i0:i0 + m] = ts
+            st.x[i0:i0 + m] = ts[:, None]
+            st.P[i0:i0 + m] = ts[:, None, None]
+            st.kind[i0:i0 + m] = ts % 2
+            st.n += m
+            model += ts.tolist()
+            k += m
+        else:
+            m = int(rng.integers(0, len(model) + 2))
+            st.drop(m)
+            model = model[min(m, len(model)):]
+        n = st.n
+        max_live = max(max_live, n)
+        assert n == len(model)
+        assert st.t[:n].tolist() == model
+        assert np.all(st.x[:n] == np.asarray(model)[:, None])
+        assert np.all(st.P[:n] == np.asarray(model)[:, None, None])
+        assert st.kind[:n].tolist() == [int(t) % 2 for t in model]
+        assert len(st.t) >= n and st.x.flags.c_contiguous and st.P.flags.c_contiguous
+    # dropped nodes make room again: the buffers follow what is kept, not all ever written
+    assert st.capacity <= 4 * (max_live + 40) < k
