@@ -48,6 +48,11 @@ from .live_state import MAX_MODES, LiveSnapshot, LiveState, PpsState, WindowStat
 NS = 1_000_000_000
 
 
+def _joined(runs: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    """Consecutive (times, values) runs as one."""
+    return np.concatenate([r[0] for r in runs]), np.concatenate([r[1] for r in runs])
+
+
 @dataclass
 class ProcessorSettings:
     odr_hz: float
@@ -240,8 +245,7 @@ class Processor:
     def _write_accel(self) -> None:
         if not self._accel_out:
             return
-        t = np.concatenate([x[0] for x in self._accel_out])
-        a = np.concatenate([x[1] for x in self._accel_out])
+        t, a = _joined(self._accel_out)
         self._accel_out = []
         self.rec.write("/imu/accel", int(t[0]), schemas.imu_accel(t, a))
 
@@ -377,8 +381,7 @@ class Processor:
         """Give the fuser the accelerometer runs held so far, as one."""
         if not self._held:
             return
-        t_gps = np.concatenate([h[0] for h in self._held])
-        values = np.concatenate([h[1] for h in self._held])
+        t_gps, values = _joined(self._held)
         self._held = []
         t_s = (t_gps - self.t_ref_gps_ns) * 1e-9
         try:
