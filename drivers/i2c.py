@@ -133,7 +133,7 @@ class I2CDevice:
                 raise ValueError(f"bad read of {n} bytes at register 0x{reg:02x}")
 
         if self._smbus_only():
-            return self._retry(reads, lambda: self._smbus_reads(reads))
+            return self._retry(lambda: self._what(reads), lambda: self._smbus_reads(reads))
 
         key = tuple(map(tuple, reads))
         msgs = self._msgs.get(key)
@@ -152,7 +152,7 @@ class I2CDevice:
             self.bus.i2c_rdwr(*msgs)
             return [bytes(m) for m in msgs[1::2]]
 
-        return self._retry(reads, op)
+        return self._retry(lambda: self._what(reads), op)
 
     @staticmethod
     def _what(reads: Sequence[tuple[int, int]]) -> str:
@@ -181,25 +181,23 @@ class I2CDevice:
     def write_reg(self, register: int, value: int) -> None:
         if not 0 <= register <= 0xFF or not 0 <= value <= 0xFF:
             raise ValueError(f"bad write of {value!r} to register {register!r}")
-        self._retry(f"writing 0x{value:02x} to register 0x{register:02x}",
+        self._retry(lambda: f"writing 0x{value:02x} to register 0x{register:02x}",
                     lambda: self.bus.write_byte_data(self.address, register, value))
 
     # -- the retry shell ------------------------------------------------------
-    def _retry(self, what, op):
-        """``op()`` with bounded retry; ``what`` (a phrase, or the reads of read_many)
-        names the operation in the error, and is only formatted then."""
+    def _retry(self, what: Callable[[], str], op):
+        """``op()`` with bounded retry; ``what()`` names the operation in the error
+        (called only then: formatting it at every FIFO drain cost more than the call)."""
         last: OSError | None = None
         for attempt in range(1, self.max_attempts + 1):
             try:
                 out = op()
             except OSError as e:
                 last = e
-                if not isinstance(what, str):
-                    what = self._what(what)
                 if e.errno in ABSENT_ERRNOS:
                     self.counters.io_errors += 1
                     raise DeviceNotFound(f"{self.where}: no device answers ({errno_name(e.errno)}) "
-                                         f"while {what}") from e
+                                         f"while {what()}") from e
                 if e.errno in TRANSIENT_ERRNOS and attempt < self.max_attempts:
                     self.counters.retries += 1
                     self.sleep(self.retry_delay_s)
@@ -209,7 +207,7 @@ class I2CDevice:
                 if e.errno == errno.EREMOTEIO:
                     hint = ("; EREMOTEIO is also what the Raspberry Pi reports when nothing "
                             "acknowledges the address: check wiring, power and the address pin")
-                raise DeviceIOError(f"{self.where}: {what} failed after {attempt} attempt(s), "
+                raise DeviceIOError(f"{self.where}: {what()} failed after {attempt} attempt(s), "
                                     f"last error {errno_name(e.errno)}{hint}") from e
             self.counters.transfers += 1
             return out

@@ -18,8 +18,6 @@ import threading
 import time
 from typing import Callable
 
-import numpy as np
-
 from drivers.types import AccelBatch, Edge, RawBytes
 
 from .devices import AccelDevice, DrdyEdges, EdgeDevice, FailedRead, GnssDevice
@@ -34,6 +32,8 @@ class Appliance:
                  pps: EdgeDevice | None = None, drdy: EdgeDevice | None = None, *,
                  clock_ns: Callable[[], int] = time.monotonic_ns, notify=None, truth_times=None):
         self.proc = processor
+        if drdy is not None and not drdy.times_only:
+            raise ValueError("the DRDY line's EdgeDevice must poll times_only (an edge per conversion)")
         self.accel, self.gnss, self.pps, self.drdy = accel, gnss, pps, drdy
         self.devices = [d for d in (accel, gnss, pps, drdy) if d is not None]
         self._clock = clock_ns
@@ -60,10 +60,9 @@ class Appliance:
         for v in self.accel.poll():
             out.append(("accel", v))
         if self.drdy is not None:
-            edges = self.drdy.poll()
+            edges = self.drdy.poll()  # (times_only: an int64 array)
             if len(edges):
-                out.append(("drdy", DrdyEdges(edges if self.drdy.times_only
-                                              else np.array([e.t_mono_ns for e in edges], np.int64))))
+                out.append(("drdy", DrdyEdges(edges)))
         for v in self.gnss.poll():
             out.append(("gnss", v))
         if self.pps is not None:

@@ -206,17 +206,11 @@ class WindowStats:
         """(rms_m, p2p_m, peak_m) over the window; NaNs while it is empty."""
         if self.count == 0:
             return _NAN, _NAN, _NAN
-        if self.count == self.capacity:
-            sq, hi, lo = float(self._bsq.sum()), float(self._bmax.max()), float(self._bmin.min())
-        else:
-            # not yet full: the values are buf[0:count] (the ring has not wrapped)
-            k = self.count // self._bs  # whole blocks
-            tail = self._buf[k * self._bs:self.count]
-            sq = float(self._bsq[:k].sum()) + float(tail @ tail)
-            his = [float(self._bmax[:k].max())] if k else []
-            los = [float(self._bmin[:k].min())] if k else []
-            if len(tail):
-                his.append(float(tail.max()))
-                los.append(float(tail.min()))
-            hi, lo = max(his), min(los)
-        return math.sqrt(sq / self.count), hi - lo, max(hi, -lo)
+        # whole blocks, then the rest: the values are buf[0:count] until the ring is
+        # full (it has not wrapped), all of it after (order does not matter here)
+        k = self.count // self._bs
+        tail = self._buf[k * self._bs:self.count]
+        sq = float(self._bsq[:k].sum()) + float(tail @ tail)
+        hi = max(self._bmax[:k].max(initial=-math.inf), tail.max(initial=-math.inf))
+        lo = min(self._bmin[:k].min(initial=math.inf), tail.min(initial=math.inf))
+        return math.sqrt(sq / self.count), float(hi - lo), float(max(hi, -lo))

@@ -315,14 +315,14 @@ def summarize(paths: str | os.PathLike | Iterable[str | os.PathLike], *,
                 s = out.topics[topic] = TopicSummary()
             s.count += 1
             s.payload_bytes += len(rec.data)
-            if rec.sequence > s._last_seq + 1 and s._last_seq:
-                s.missing += rec.sequence - s._last_seq - 1
-            elif rec.sequence > 1 and rec.sequence <= s._last_seq or not s._last_seq:
+            if not s._last_seq or rec.sequence <= s._last_seq:
                 # the first message of a recorder run read here (a lower number: a
                 # new run started over); numbers 1 .. sequence - 1 are not here
                 lead = max(0, rec.sequence - 1)  # (a writer that does not number: 0)
                 s.missing += lead
                 s.missing_before += lead
+            else:
+                s.missing += rec.sequence - s._last_seq - 1
             s._last_seq = rec.sequence
             t = rec.log_time
             if s.first_log_ns is None or t < s.first_log_ns:

@@ -169,9 +169,9 @@ class Processor:
         t0 = time.process_time()
         self._tick(batch.t_mono_ns)
         self.in_seq += 1
+        now = self._gps_or_none(batch.t_mono_ns)  # the read's GPS time: /imu/raw's log time, the merge's now
         if self.rec is not None:
-            self.rec.write("/imu/raw", self._gps_or_none(batch.t_mono_ns),
-                           {**schemas.imu_raw(batch), "in_seq": self.in_seq})
+            self.rec.write("/imu/raw", now, {**schemas.imu_raw(batch), "in_seq": self.in_seq})
         self.samples_in += len(batch)
         self._pending_accel.append((np.asarray(batch.accel_mps2), true_t_gps_ns))
         try:
@@ -182,7 +182,6 @@ class Processor:
             self._pending_accel.pop()
             self._device("timesync", "degraded", f"sample clock refused a FIFO read: {exc}")
             released = []
-        now = self._gps_or_none(batch.t_mono_ns)
         for bt in released:
             accel3, truth = self._pending_accel.popleft()
             self._on_batch_times(bt, accel3, now)
@@ -233,14 +232,12 @@ class Processor:
     # one MCAP message per read was ~60 a second at 1 kHz, each with its fixed cost
     record_accel_s = 0.1
 
-    def _record_accel(self, t_gps_ns: np.ndarray | None, accel3: np.ndarray) -> None:
+    def _record_accel(self, t_gps_ns: np.ndarray, accel3: np.ndarray) -> None:
         if self.rec is None:
             return
-        if t_gps_ns is not None and len(t_gps_ns):
-            self._accel_out.append((t_gps_ns, accel3))
-            if t_gps_ns[-1] - self._accel_out[0][0][0] < self.record_accel_s * NS:
-                return
-        self._write_accel()
+        self._accel_out.append((t_gps_ns, accel3))
+        if t_gps_ns[-1] - self._accel_out[0][0][0] >= self.record_accel_s * NS:
+            self._write_accel()
 
     def _write_accel(self) -> None:
         if not self._accel_out:

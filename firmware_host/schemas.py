@@ -229,14 +229,6 @@ def _r(x: float | None, digits: int) -> float | None:
     return round(x, digits) if x - x == 0.0 else None
 
 
-def _ra(a: Any, digits: int) -> list:
-    arr = np.asarray(a, dtype=np.float64)
-    out = np.round(arr, digits)
-    if np.all(np.isfinite(out)):
-        return out.tolist()
-    return [None if not math.isfinite(v) else v for v in out.tolist()]
-
-
 # ---------------------------------------------------------------- payloads
 
 def imu_raw(batch: Any) -> dict:
@@ -265,15 +257,9 @@ def imu_raw_counts(payload: Mapping) -> np.ndarray:
 def imu_accel(t_gps_ns: Sequence[int], accel_mps2: Any) -> dict:
     """``/imu/accel`` from per-sample GPS times and (n, 3) specific force."""
     a = np.asarray(accel_mps2, dtype=np.float64).reshape(-1, 3)
-    t = np.asarray(t_gps_ns, dtype=np.int64)
-    if len(t) != len(a):
-        raise ValueError(f"imu_accel: {len(t)} times for {len(a)} samples")
-    r = np.round(a, _RES["accel_mps2"])
-    if np.isfinite(r).all():  # (the common case: the three columns in one go)
-        x, y, z = r.T.tolist()
-    else:
-        x, y, z = ([None if not math.isfinite(v) else v for v in col] for col in r.T.tolist())
-    return {"t_gps_ns": t.tolist(), "accel_x_mps2": x, "accel_y_mps2": y, "accel_z_mps2": z}
+    d = _RES["accel_mps2"]
+    return _samples(t_gps_ns, (("accel_x_mps2", a[:, 0], d), ("accel_y_mps2", a[:, 1], d),
+                               ("accel_z_mps2", a[:, 2], d)), {})
 
 
 def gnss_raw(t_mono_ns: int, data: bytes, source: str = "gnss") -> dict:
@@ -348,12 +334,9 @@ def _samples(t_gps_ns: Any, fields: Sequence[tuple[str, Any, int]], extra: Mappi
         digits.append(d)
     if not cols:
         return out
-    # every field rounded and listed in one go (the stream's ~10 messages a
-    # second at 1 kHz carry ~100 samples of seven fields each)
-    if len(set(digits)) == 1:
-        r = np.round(np.stack(cols), digits[0])
-    else:
-        r = np.stack([np.round(a, d) for a, d in zip(cols, digits)])
+    # the fields checked and listed in one go (the streams carry ~100 samples of up
+    # to seven fields per message, ~10 messages a second each at 1 kHz)
+    r = np.stack([np.round(a, d) for a, d in zip(cols, digits)])
     lists = r.tolist()
     if not np.isfinite(r).all():
         lists = [[None if not math.isfinite(x) else x for x in row] for row in lists]

@@ -178,16 +178,11 @@ class PpsClock:
         self.labels_used = 0
         self.labels_conflicting = 0
         self.relocks = 0
-        # the last conversion, kept until the next edge or label: the appliance asks
-        # for the same read instant more than once (recording, then processing)
-        self._memo: tuple[int, int, GpsTime | None] | None = None
-        self._rev = 0  # counts edges and labels fed
 
     # ------------------------------------------------------------------ edges
     def add_edge(self, t_mono_ns: int) -> bool:
         """Feed one PPS edge; True if accepted, False if rejected as a glitch."""
         m = _as_int("PPS edge t_mono_ns", t_mono_ns) - self.edge_latency_ns
-        self._rev += 1
         if self._last_edge_ns is not None and m < self._last_edge_ns:
             raise TimeSyncError(
                 f"PPS edge t_mono_ns={t_mono_ns} is before the previous edge "
@@ -344,7 +339,6 @@ class PpsClock:
         """
         r = _as_int("label t_mono_ns", t_mono_ns)
         e = _as_int("label t_gps_ns", t_gps_ns)
-        self._rev += 1
         if e < 0:
             raise TimeSyncError(f"label t_gps_ns={e} is before the GPS epoch")
         sec, frac = divmod(e, NS_PER_S)
@@ -437,12 +431,7 @@ class PpsClock:
         PPS model and no receiver message); check ``status(t).source``.
         """
         t = t_mono_ns if type(t_mono_ns) is int else _as_int("t_mono_ns", t_mono_ns)
-        memo = self._memo
-        if memo is not None and memo[0] == t and memo[1] == self._rev:
-            g = memo[2]
-        else:
-            g = self._convert(t)
-            self._memo = (t, self._rev, g)
+        g = self._convert(t)
         if g is None:
             raise TimeSyncError(f"no GPS time for t_mono_ns={t}: no labelled PPS and no receiver message yet")
         return g

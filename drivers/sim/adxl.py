@@ -108,7 +108,6 @@ class SimAccel:
         self.address = int(address)
         self._win_cache: dict = {}
         self._draw: _Drawn | None = None  # conversions drawn ahead (see _drawn)
-        self._draw_slice: tuple | None = None  # (block, i, j) of the samples _drawn returned last
         self._tf_cache: tuple | None = None  # the true force computed ahead (see _true_force)
         self._quiet_until_ns = -math.inf  # nothing to do before this (see _advance)
         self._fault_n = -1  # len(world.faults) when it was computed
@@ -153,8 +152,9 @@ class SimAccel:
         raise NotImplementedError
 
     def _push_samples(self, t_gps_ns: np.ndarray, measured: np.ndarray, true: np.ndarray,
-                      raw: np.ndarray | None = None) -> None:
-        """Samples into the FIFO; ``raw``: their register bytes if already made (``_encode``)."""
+                      raw: np.ndarray | None = None, src: tuple | None = None) -> None:
+        """Samples into the FIFO; ``raw``: their register bytes if already made (``_encode``);
+        ``src``: the drawn block and slice they are, when whole (see ``_drawn``)."""
         raise NotImplementedError
 
     def _nominal_odr_hz(self) -> float:
@@ -280,11 +280,11 @@ class SimAccel:
         k_lo = run.k_done + 1
         run.k_done = k_hi
         run.next_gps_ns = run.start_gps_ns + round((k_hi + 1) * run.period_ns)
-        times, measured, true, raw = self._drawn(run, k_lo, k_hi)
+        times, measured, true, raw, src = self._drawn(run, k_lo, k_hi)
         if len(times) == 0:
             return
         self.samples_generated += len(times)
-        self._push_samples(times, measured, true, raw)
+        self._push_samples(times, measured, true, raw, src)
 
     # Conversions are drawn (true force, bias and scale, noise) this much of the
     # run ahead, and enter the FIFO at their own instants: the bus asks the twin
@@ -293,8 +293,9 @@ class SimAccel:
     draw_block_s = 0.1
 
     def _drawn(self, run: _Run, k_lo: int, k_hi: int):
-        """(times, measured, true, register bytes or None) of samples k_lo..k_hi of ``run``,
-        the ones ``accel_stuck`` hides left out."""
+        """(times, measured, true, register bytes or None, src) of samples k_lo..k_hi of
+        ``run``, the ones ``accel_stuck`` hides left out; ``src`` is (block, i, j) when they
+        are the drawn block's i..j-1 with their bytes (None otherwise)."""
         b = self._draw
         if b is None or b.run is not run or k_lo < b.k0 or k_hi >= b.k0 + len(b.times):
             n = max(k_hi - k_lo + 1, int(self.draw_block_s * 1e9 / run.period_ns))
@@ -314,13 +315,10 @@ class SimAccel:
                 b.raw, b.enc_key, b.entries = self._encode(b.measured), key, None
             raw = b.raw[i:j]
         if b.all_kept or b.keep[i:j].all():
-            # what _push_samples may take from the block's own entries
-            self._draw_slice = (b, i, j) if raw is not None else None
-            return b.times[i:j], b.measured[i:j], b.true[i:j], raw
-        self._draw_slice = None
+            return b.times[i:j], b.measured[i:j], b.true[i:j], raw, (b, i, j) if raw is not None else None
         keep = b.keep[i:j]
         return (b.times[i:j][keep], b.measured[i:j][keep], b.true[i:j][keep],
-                None if raw is None else raw[keep])
+                None if raw is None else raw[keep], None)
 
     def _next_staged_ns(self) -> float:
         """When the next word written after its sample instant enters the FIFO (a part
@@ -541,15 +539,13 @@ class SimADXL355(SimAccel):
         raw[:, :, 2] = words & 0xFF
         return raw.reshape(len(measured), 9)
 
-    def _push_samples(self, times, measured, true, raw=None) -> None:
+    def _push_samples(self, times, measured, true, raw=None, src=None) -> None:
         stagger, staged, now = self.axis_stagger_ns, self._staged, self._gen_t_gps_ns
-        sl, self._draw_slice = self._draw_slice, None
-        if (raw is not None and not stagger and not staged and sl is not None
-                and sl[0].raw is not None and len(times) == sl[2] - sl[1]):
+        if src is not None and not stagger and not staged:
             # These samples are the drawn block's i..j-1, and every word of a set
             # enters at the sample instant (<= now): the block's own entries, made
             # once per block, go straight into the FIFO.
-            b, i, j = sl
+            b, i, j = src
             if b.entries is None:
                 b.blob = b.raw.tobytes()
                 b.entries = self._entries(b.times, b.true, b.measured, b.blob)
@@ -802,7 +798,7 @@ class SimADXL345(SimAccel):
         counts = np.clip(np.rint(measured / G0_MPS2 * lsb_per_g), -limit, limit - 1).astype("<i2")
         return counts.view(np.uint8).reshape(len(measured), 6)
 
-    def _push_samples(self, times, measured, true, raw=None) -> None:
+    def _push_samples(self, times, measured, true, raw=None, src=None) -> None:
         blob = raw.tobytes()  # (its encoding key is never None: always made with the drawn block)
         cap, fifo_mode = self._capacity(), (self.regs[0x38] & 0xC0) == rm.ADXL345_FIFO_FIFO
         for i, rec in enumerate(zip(times.tolist(), true.tolist(), measured.tolist())):

@@ -8,12 +8,11 @@ microseconds, lognormal, with rare tens-of-microseconds spikes. Same
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from drivers.types import Edge
 
+from .latency import DrawAhead, spiky_lognormal
 from .world import World
 
 _NO_EDGES = np.zeros(0, dtype=np.int64)
@@ -35,8 +34,9 @@ class SimDrdySource:
         self._rng = world.rng(name)
         self._t_gps_ns = world.t_gps_ns
         self._seq = 0
-        self._log_median = math.log(latency_median_ns)
-        self._lat, self._lat_at = _NO_EDGES, 0  # latencies drawn ahead, and how many are used
+        self._latency = DrawAhead(lambda m: spiky_lognormal(
+            self._rng, m, self.latency_median_ns, self.latency_sigma, self.spike_p, 0.0, self.spike_mean_ns),
+            block=4096)  # ~16 a poll at 1 kHz
         self.closed = False
 
     def read_edge_times(self, timeout_s: float | None = 0.0) -> np.ndarray:
@@ -50,30 +50,10 @@ class SimDrdySource:
         n = len(t)
         if n == 0:
             return _NO_EDGES
-        mono = self.world.host_mono_ns(t) + self._latencies_ns(n)
+        mono = self.world.host_mono_ns(t) + self._latency.take(n)
         mono = np.maximum.accumulate(mono)  # the kernel queues events in order
         self._seq += n
         return mono
-
-    # Latencies are drawn this many at a time and handed out in order: a poll
-    # takes ~16 at 1 kHz, and each draw from numpy costs as much as a block.
-    latency_block = 4096
-
-    def _latencies_ns(self, n: int) -> np.ndarray:
-        """The interrupt latencies of the next ``n`` edges, int64 ns."""
-        out = []
-        while n > 0:
-            if self._lat_at >= len(self._lat):
-                m = self.latency_block
-                lat = self._rng.lognormal(self._log_median, self.latency_sigma, m)
-                spikes = self._rng.random(m) < self.spike_p
-                lat[spikes] += self._rng.exponential(self.spike_mean_ns, int(spikes.sum()))
-                self._lat, self._lat_at = lat.astype(np.int64), 0
-            k = min(n, len(self._lat) - self._lat_at)
-            out.append(self._lat[self._lat_at:self._lat_at + k])
-            self._lat_at += k
-            n -= k
-        return out[0] if len(out) == 1 else np.concatenate(out)
 
     def read_edges(self, timeout_s: float | None = 0.0) -> list[Edge]:
         """Edges of conversions since the last call, up to the world's time."""

@@ -21,8 +21,57 @@ reading after the ioctl includes all three. Everything is integer ns.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
+
+
+def spiky_lognormal(rng: np.random.Generator, n: int, median: float, sigma: float,
+                    spike_p: float = 0.0, spike_min: float = 0.0, spike_mean: float = 0.0) -> np.ndarray:
+    """``n`` latencies: lognormal with this median and log-sigma, plus with probability
+    ``spike_p`` a spike of ``spike_min`` and an exponential of mean ``spike_mean`` on top."""
+    x = median * np.exp(sigma * rng.standard_normal(n))
+    if spike_p > 0.0:
+        spikes = rng.random(n) < spike_p
+        x[spikes] += spike_min + rng.exponential(spike_mean, int(spikes.sum()))
+    return x
+
+
+class DrawAhead:
+    """A random stream drawn ``block`` values at a time and handed out in order.
+
+    A simulated device draws a latency per transaction or per edge, hundreds of
+    times a second, and one numpy draw costs as much as a block of hundreds.
+    ``draw(m)`` gives m values (int64 ns); ``next()`` one as an int, ``take(n)``
+    the next n as an array.
+    """
+
+    def __init__(self, draw: Callable[[int], np.ndarray], block: int = 512):
+        self._draw, self.block = draw, int(block)
+        self._buf = np.zeros(0, dtype=np.int64)
+        self._at = 0
+
+    def _refill(self) -> None:
+        self._buf, self._at = np.asarray(self._draw(self.block), dtype=np.int64), 0
+
+    def next(self) -> int:
+        if self._at >= len(self._buf):
+            self._refill()
+        self._at += 1
+        return int(self._buf[self._at - 1])
+
+    def take(self, n: int) -> np.ndarray:
+        out = []
+        while n > 0:
+            if self._at >= len(self._buf):
+                self._refill()
+            k = min(n, len(self._buf) - self._at)
+            out.append(self._buf[self._at:self._at + k])
+            self._at += k
+            n -= k
+        if not out:
+            return self._buf[:0]
+        return out[0] if len(out) == 1 else np.concatenate(out)
 
 
 @dataclass
@@ -35,33 +84,22 @@ class HostLatency:
     spike_p: float = 0.002
     spike_min_us: float = 500.0
     spike_mean_us: float = 2000.0
-    # The draws are made this many at a time and handed out one by one: a bus
-    # makes a transaction per register access, and a scalar draw from numpy
-    # costs as much as a block of hundreds.
-    block: int = 512
+    block: int = 512  # draws made at a time (DrawAhead)
 
     def __post_init__(self):
-        self._entry_ns: list[int] = []
-        self._return_ns: list[int] = []
-
-    def _entry_block(self) -> list[int]:
-        us = self.entry_median_us * np.exp(self.entry_sigma * self.rng.standard_normal(self.block))
-        spikes = self.rng.random(self.block) < self.spike_p
-        us[spikes] += self.spike_min_us + self.rng.exponential(self.spike_mean_us, int(spikes.sum()))
-        return (us * 1000.0).astype(np.int64)[::-1].tolist()
+        self._entry = DrawAhead(lambda m: 1000.0 * spiky_lognormal(
+            self.rng, m, self.entry_median_us, self.entry_sigma,
+            self.spike_p, self.spike_min_us, self.spike_mean_us), self.block)
+        self._return = DrawAhead(lambda m: 1000.0 * spiky_lognormal(
+            self.rng, m, self.return_median_us, self.return_sigma), self.block)
 
     def entry_ns(self) -> int:
         """Delay from the driver's clock read before the ioctl to the first bit on the wire."""
-        if not self._entry_ns:
-            self._entry_ns = self._entry_block()
-        return self._entry_ns.pop()
+        return self._entry.next()
 
     def return_ns(self) -> int:
         """Delay from the last bit on the wire to the driver's clock read after the ioctl."""
-        if not self._return_ns:
-            ns = self.return_median_us * 1000.0 * np.exp(self.return_sigma * self.rng.standard_normal(self.block))
-            self._return_ns = ns.astype(np.int64)[::-1].tolist()
-        return self._return_ns.pop()
+        return self._return.next()
 
 
 class NoLatency:
