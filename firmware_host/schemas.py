@@ -532,8 +532,11 @@ def _samples(topic: str, t_gps_ns: Any, fields: Sequence[tuple[str, Any]], extra
     if any_kept:
         q[keep] = r[keep]
     lists = q.tolist()
-    if not np.isfinite(q).all():
-        lists = [[None if not math.isfinite(x) else x for x in row] for row in lists]
+    finite = np.isfinite(q)
+    for i in np.flatnonzero(~finite.all(axis=1)):  # a field with a gap: its NaN None, in C
+        row = q[i].astype(object)
+        row[~finite[i]] = None
+        lists[i] = row.tolist()
     for (k, _v), row in zip(items, lists):
         out[k] = row
     return out
