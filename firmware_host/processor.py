@@ -52,7 +52,7 @@ from timesync.gpstime import DEFAULT_LEAP_S
 from timesync.gpstime import NS_PER_S as NS
 from timesync.types import AccelRun, BatchTimes, FixItem, PhaseSource
 
-from . import schemas
+from . import payload_kernels, schemas
 from .alarms import AlarmEvaluator
 from .datum import DatumLearner, DatumStore
 from .health import DecoderWatch, DeviceHealth
@@ -165,6 +165,7 @@ class Processor(PeriodicOutputs, DatumOutputs):
         from fusion.passes import warm_up
 
         warm_up()  # compile now, not on the first FIFO read
+        payload_kernels.warm_up()
         # the configured profile is the prior of the identification, and the model until its first result
         self.noise = (NoiseSchedule(settings.noise_every_s, settings.noise_window_s, settings.fusion,
                                     prior=settings.fusion.sensor, first_s=settings.noise_first_s)

@@ -43,9 +43,8 @@ class OpenBatches:
         samples and ``key`` at ``log_ns`` joins: it spans ``flush_ns`` of log time, would pass
         its limit, or shares other strings (or is of the other kind)."""
         items = self._items.get(topic)
-        return bool(items) and (not isinstance(items, list) or log_ns - items[0][0] >= flush_ns
-                                or self._sizes[topic] + size > self._limits[topic]
-                                or self._keys[topic] != key)
+        return bool(items) and (not isinstance(items, list) or sample_schemas.batch_closes(
+            items[0][0], self._sizes[topic], self._keys[topic], log_ns, size, key, flush_ns, self._limits[topic]))
 
     def add_read(self, topic: str, log_ns: int, seq: int, payload: Mapping[str, Any], size: int,
                  key: tuple) -> None:
@@ -60,10 +59,10 @@ class OpenBatches:
 
     def sample_closes(self, topic: str, log_ns: int, key: tuple, flush_ns: int) -> bool:
         """Whether ``topic``'s open batch must be written before a one-sample payload of ``key``
-        (``sample_columns.key``) at ``log_ns`` joins: the same cuts as :meth:`read_closes`."""
+        (``sample_columns.key``) at ``log_ns`` joins: the same rule as :meth:`read_closes`."""
         b = self._items.get(topic)
-        return b is not None and (not isinstance(b, sample_columns.SampleBatch) or log_ns - b.log_ns >= flush_ns
-                                  or b.n >= sample_columns.limit() or b.key != key)
+        return b is not None and (not isinstance(b, sample_columns.SampleBatch) or sample_schemas.batch_closes(
+            b.log_ns, b.n, b.key, log_ns, 1, key, flush_ns, self._limits[topic]))
 
     def add_sample(self, topic: str, log_ns: int, seq: int, payload: Mapping[str, Any], key: tuple) -> None:
         """A one-sample payload into ``topic``'s open column batch, opening one if there is none."""

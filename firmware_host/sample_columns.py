@@ -137,18 +137,16 @@ def block_batches(topic: str, columns: Mapping[str, Any], log_ns: np.ndarray,
     # the key of each sample: which integer arrays it has, its values once a message
     keys = list(zip(*[[x is not None for x in cols.get(k, absent)] for k in others],
                     *[[_plain(x) for x in cols.get(k, absent)] for k in once]))
-    starts = [0] + [i for i in range(1, n) if keys[i] != keys[i - 1]] + [n]
     logs = [int(x) for x in log_ns]
     most = limit()
-    for a, b in zip(starts, starts[1:]):
-        i0 = a
-        while i0 < b:
-            i1, end = i0 + 1, min(b, i0 + most)
-            while i1 < end and logs[i1] - logs[i0] < flush_ns:  # (times out of order too, as write takes them)
-                i1 += 1
-            k = keys[i0]
-            part = {name: [math.nan if x is None else x for x in cols.get(name, absent)[i0:i1]] for name in floats}
-            part.update({name: cols[name][i0:i1] for name, present in zip(others, k[:len(others)]) if present})
-            once_values = {name: v for name, v in zip(once, k[len(others):]) if v is not None}
-            yield i0, i1, _message(topic, once_values, part, i1 - i0)
-            i0 = i1
+    closes = ss.batch_closes  # the cut of samples written one by one (times out of order too, as write takes them)
+    i0 = 0
+    while i0 < n:
+        i1, k = i0 + 1, keys[i0]
+        while i1 < n and not closes(logs[i0], i1 - i0, k, logs[i1], 1, keys[i1], flush_ns, most):
+            i1 += 1
+        part = {name: [math.nan if x is None else x for x in cols.get(name, absent)[i0:i1]] for name in floats}
+        part.update({name: cols[name][i0:i1] for name, present in zip(others, k[:len(others)]) if present})
+        once_values = {name: v for name, v in zip(once, k[len(others):]) if v is not None}
+        yield i0, i1, _message(topic, once_values, part, i1 - i0)
+        i0 = i1

@@ -443,6 +443,17 @@ def batch_limit(topic: str) -> int:
     return run_batches.MAX_SAMPLES if topic in run_batches.TOPICS else raw_batches.MAX_ITEMS
 
 
+def batch_closes(first_log_ns: int, held: int, first_key: tuple, log_ns: int, size: int, key: tuple,
+                 flush_ns: int, limit: int) -> bool:
+    """The one rule by which a batch is cut, whatever its kind (reads, runs, one-sample
+    columns) and however it is given (one write at a time, or a block of samples): a batch
+    opened at ``first_log_ns`` with ``first_key`` (``batch_key``, ``sample_columns.key``),
+    holding ``held`` (``batch_size`` summed), is written before an item of ``size`` and ``key``
+    at ``log_ns`` joins when the item is ``flush_ns`` or more of log time after the batch's
+    first (a batch never outlives its chunk), would take it past ``limit``, or differs in key."""
+    return log_ns - first_log_ns >= flush_ns or held + size > limit or key != first_key
+
+
 def batch_key(topic: str, payload: Mapping[str, Any]) -> tuple:
     """What the reads of one ``topic`` batch share (its strings); a change starts a new batch."""
     if topic in run_batches.TOPICS:

@@ -50,7 +50,7 @@ import orjson
 from drivers.accel import regmap
 from fusion.model import G0_MPS2
 
-from . import sample_schemas
+from . import payload_kernels, sample_schemas
 
 FIX_TYPES = ("none", "single", "dgps", "rtk_float", "rtk_fixed")
 
@@ -259,8 +259,8 @@ def imu_raw_counts(payload: Mapping) -> np.ndarray:
     or the (n, 3) ``counts`` of recordings made before the protobuf encoding)."""
     if "counts" in payload:
         return np.asarray(payload["counts"], dtype=np.int32).reshape(-1, 3)
-    return np.stack([np.asarray(payload[k], dtype=np.int32)
-                     for k in ("counts_x", "counts_y", "counts_z")], axis=1).reshape(-1, 3)
+    # one conversion of the three lists, then C order (a third of np.stack's cost on a read's dozen)
+    return np.array((payload["counts_x"], payload["counts_y"], payload["counts_z"]), dtype=np.int32).T.copy()
 
 
 def gnss_raw(t_mono_ns: int, data: bytes, source: str = "gnss", in_seq: int | None = None) -> dict:
@@ -548,19 +548,6 @@ assert all(ACCEL_LSB_PER_G % n == 0 for n in _LSB_PER_G), "an LSB that is not a 
 ACCEL_LSB_MPS2 = G0_MPS2 / ACCEL_LSB_PER_G
 
 
-def _whole_lsbs(a: np.ndarray) -> np.ndarray | None:
-    """The integer counts of ``ACCEL_LSB_MPS2`` if every value of ``a`` is a whole number of
-    them (as the driver makes them: counts times the part's scale), else None."""
-    if not a.size or not np.isfinite(a).all():
-        return None
-    q = a / ACCEL_LSB_MPS2
-    r = np.rint(q)
-    # the product's own float64 rounding is ~1e-16 of it: 1e-6 of a count leaves room
-    if np.abs(q - r).max() <= 1e-6 and np.abs(r).max() < 2**31:
-        return r.astype(np.int64)
-    return None
-
-
 def imu_accel(t_gps_ns: Sequence[int], accel_mps2: Any, clipped: Any = None) -> dict:
     """``/imu/accel`` from per-sample GPS times and (n, 3) specific force; ``clipped``
     (per sample, optional) marks samples at full scale, written as their indices.
@@ -570,17 +557,19 @@ def imu_accel(t_gps_ns: Sequence[int], accel_mps2: Any, clipped: Any = None) -> 
     (storage14); any other as ``accel_*_mps2`` at its stated step. ``mcap_read`` gives ``accel_*_mps2`` either way.
     """
     a = np.asarray(accel_mps2, dtype=np.float64).reshape(-1, 3)
-    counts = _whole_lsbs(a)
+    counts = None
+    if len(a):  # whole numbers of the unit, as the driver makes them (payload_kernels)
+        by_axis, whole = payload_kernels.whole_lsbs(a, ACCEL_LSB_MPS2)
+        counts = by_axis.tolist() if whole else None
     if counts is None:
         out = _samples("/imu/accel", t_gps_ns, (("accel_x_mps2", a[:, 0]), ("accel_y_mps2", a[:, 1]),
                                                 ("accel_z_mps2", a[:, 2])), {})
     else:
         t = np.atleast_1d(np.asarray(t_gps_ns, dtype=np.int64)).reshape(-1)
-        if len(t) != len(counts):
-            raise ValueError(f"/imu/accel: {len(counts)} samples for {len(t)} sample times")
-        out = RunPayload(t_gps_ns=t.tolist(), accel_x_lsb=counts[:, 0].tolist(),
-                         accel_y_lsb=counts[:, 1].tolist(), accel_z_lsb=counts[:, 2].tolist(),
-                         lsb_mps2=ACCEL_LSB_MPS2)
+        if len(t) != len(a):
+            raise ValueError(f"/imu/accel: {len(a)} samples for {len(t)} sample times")
+        out = RunPayload(t_gps_ns=t.tolist(), accel_x_lsb=counts[0], accel_y_lsb=counts[1],
+                         accel_z_lsb=counts[2], lsb_mps2=ACCEL_LSB_MPS2)
     if clipped is not None and np.any(clipped):
         out["clipped_idx"] = np.flatnonzero(clipped).tolist()
     return out
@@ -604,6 +593,9 @@ def fusion_state(t_gps_ns: Any, height_m: Any, sigma_m: Any, dynamic_m: Any,
     line: the recorder refuses a field the table lacks); ``None`` and strings
     are kept as given.
     """
+    fast = _fusion_state_run(t_gps_ns, height_m, sigma_m, dynamic_m, vel_mps, bias_mps2, scale, extra)
+    if fast is not None:
+        return fast
     datum_m = _datum_of(extra)
     if datum_m is not None:  # the long-period deflection is long_period_m - datum_m: the datum once
         extra = {k: v for k, v in extra.items() if k != "long_period_deflection_m"}
@@ -617,6 +609,48 @@ def fusion_state(t_gps_ns: Any, height_m: Any, sigma_m: Any, dynamic_m: Any,
     if datum_m is not None:
         out["datum_m"] = datum_m
     if from_height:
+        out["long_period_from_height"] = True
+    return out
+
+
+_STATE_ONCE = ("sigma_m", "bias_mps2", "scale")  # fusion_state's fields of one value a message, in its order
+_STATE_COLUMNS = ("height_m", "dynamic_m", "vel_mps", "long_period_m", "long_period_deflection_m")
+_STATE_MULT = np.array([sample_schemas.steps_per_unit("/fusion/state").get(k) or 0.0 for k in _STATE_COLUMNS])
+
+
+def _fusion_state_run(t_gps_ns: Any, height_m: Any, sigma_m: Any, dynamic_m: Any, vel_mps: Any, bias_mps2: Any,
+                      scale: Any, extra: Mapping[str, Any]) -> dict | None:
+    """``fusion_state`` of the processor's run (float64 arrays of one length, and exactly
+    ``long_period_m`` then ``long_period_deflection_m``), the same payload the generic path
+    builds (the same keys in the same order, the same values), its array work in one compiled
+    loop (``payload_kernels.run_columns``); None for any other call."""
+    if tuple(extra) != ("long_period_m", "long_period_deflection_m") or type(t_gps_ns) is not np.ndarray:
+        return None
+    lp, lpd = extra["long_period_m"], extra["long_period_deflection_m"]
+    cols = (height_m, dynamic_m, vel_mps, lp, lpd, sigma_m, bias_mps2, scale)
+    n = len(t_gps_ns)
+    if not n or t_gps_ns.dtype != np.int64 or t_gps_ns.ndim != 1 or not all(
+            type(c) is np.ndarray and c.dtype == np.float64 and c.shape == t_gps_ns.shape for c in cols):
+        return None
+    rows, bad, datum, datum_ok, comp = payload_kernels.run_columns(height_m, dynamic_m, vel_mps, lp, lpd,
+                                                                   _STATE_MULT)
+    out = RunPayload()
+    out["t_gps_ns"] = t_gps_ns.tolist()
+    per_unit = sample_schemas.steps_per_unit("/fusion/state")
+    # the slow states: the run's last value, as _samples takes them (a zero rounded is +0.0 there)
+    for k, v in zip(_STATE_ONCE + (("long_period_last_m",) if comp else ()), (sigma_m, bias_mps2, scale, lp)):
+        x = float(v[-1])
+        step = per_unit.get(k)
+        out[k] = None if not math.isfinite(x) else (x if step is None else round(x * step) / step)
+    lists = rows.tolist()
+    for i, k in enumerate(_STATE_COLUMNS):
+        if (i == 3 and comp) or (i == 4 and datum_ok):
+            continue  # derived from height_m - dynamic_m, or from the datum: not written
+        out[k] = lists[i] if not bad[i] else [None] * n if bad[i] == n else [
+            x if math.isfinite(x) else None for x in lists[i]]
+    if datum_ok:
+        out["datum_m"] = float(datum)
+    if comp:
         out["long_period_from_height"] = True
     return out
 

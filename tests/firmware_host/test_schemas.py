@@ -141,8 +141,10 @@ def _signed(d: dict) -> dict:
 
 def test_short_runs_are_rounded_on_python_floats_as_numpy_rounds_them(monkeypatch):
     """A short run's fields are rounded, and the datum and the complementary split tested, on
-    Python floats; a long one with numpy. Both paths must give the same payload, sign of
-    zero included, on halfway values, NaN, infinities and products past float range."""
+    Python floats; a long one with numpy; the processor's run (float64 arrays) in one compiled
+    loop (payload_kernels). The three paths must give the same payload, its keys in the same
+    order, sign of zero included, on halfway values, NaN, infinities and products past float
+    range."""
     rng = np.random.default_rng(7)
     special = [0.0, -0.0, -1e-9, 1e-9, math.nan, math.inf, -math.inf, 1e305, -3.0e-6, 2.0 ** 60]
     for _ in range(300):
@@ -158,9 +160,40 @@ def test_short_runs_are_rounded_on_python_floats_as_numpy_rounds_them(monkeypatc
         got = []
         for limit in (10 ** 9, -1):  # every run short, then every run long
             monkeypatch.setattr(schemas, "_PY_ROUND_MAX", limit)
-            got.append((_signed(dict(schemas.fusion_state(*args, **extra))), schemas._complementary(h, d, lp),
+            generic = (args[0].tolist(), *args[1:])  # (times as a list: not the processor's run)
+            assert schemas._fusion_state_run(*generic, extra) is None
+            got.append((_signed(dict(schemas.fusion_state(*generic, **extra))), schemas._complementary(h, d, lp),
                         schemas._datum_of(extra)))
-        assert repr(got[0]) == repr(got[1])
+        compiled = schemas._fusion_state_run(*args, extra)
+        assert compiled is not None and type(compiled) is schemas.RunPayload
+        got.append((_signed(dict(compiled)), schemas._complementary(h, d, lp), schemas._datum_of(extra)))
+        assert repr(got[0]) == repr(got[1]) == repr(got[2])
+
+
+def test_whole_lsbs_are_found_as_numpy_finds_them():
+    """/imu/accel's test for whole LSBs, compiled (payload_kernels), against its numpy form:
+    whole counts, counts off by more or less than 1e-6, NaN, infinities, 2**31 counts."""
+    def numpy_form(a):
+        if not a.size or not np.isfinite(a).all():
+            return None
+        q = a / schemas.ACCEL_LSB_MPS2
+        r = np.rint(q)
+        return r.astype(np.int64) if np.abs(q - r).max() <= 1e-6 and np.abs(r).max() < 2 ** 31 else None
+    rng = np.random.default_rng(3)
+    off = [0.0, 0.0, 0.0, 5e-7, 2e-6, 0.5, math.nan, math.inf]
+    for _ in range(300):
+        n = int(rng.integers(1, 20))
+        counts = rng.integers(-2 ** 31 + 1, 2 ** 31, (n, 3)) if rng.random() < 0.1 else rng.integers(-300_000, 300_000, (n, 3))
+        q = counts + (rng.choice(off, (n, 3)) if rng.random() < 0.5 else 0.0)
+        a = q * schemas.ACCEL_LSB_MPS2
+        want = numpy_form(a)
+        t = np.arange(n, dtype=np.int64) + 10 ** 18
+        p = schemas.imu_accel(t, a)
+        if want is None:
+            assert "accel_x_lsb" not in p and "accel_x_mps2" in p
+        else:
+            assert [p["accel_x_lsb"], p["accel_y_lsb"], p["accel_z_lsb"]] == want.T.tolist()
+            assert all(type(x) is int for x in p["accel_z_lsb"])
 
 
 def _bits(x) -> np.ndarray:
