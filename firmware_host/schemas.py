@@ -615,6 +615,7 @@ def fusion_state(t_gps_ns: Any, height_m: Any, sigma_m: Any, dynamic_m: Any,
 
 _STATE_ONCE = ("sigma_m", "bias_mps2", "scale")  # fusion_state's fields of one value a message, in its order
 _STATE_COLUMNS = ("height_m", "dynamic_m", "vel_mps", "long_period_m", "long_period_deflection_m")
+_F8, _I8 = np.dtype(np.float64), np.dtype(np.int64)
 _STATE_MULT = np.array([sample_schemas.steps_per_unit("/fusion/state").get(k) or 0.0 for k in _STATE_COLUMNS])
 
 
@@ -627,11 +628,12 @@ def _fusion_state_run(t_gps_ns: Any, height_m: Any, sigma_m: Any, dynamic_m: Any
     if tuple(extra) != ("long_period_m", "long_period_deflection_m") or type(t_gps_ns) is not np.ndarray:
         return None
     lp, lpd = extra["long_period_m"], extra["long_period_deflection_m"]
-    cols = (height_m, dynamic_m, vel_mps, lp, lpd, sigma_m, bias_mps2, scale)
-    n = len(t_gps_ns)
-    if not n or t_gps_ns.dtype != np.int64 or t_gps_ns.ndim != 1 or not all(
-            type(c) is np.ndarray and c.dtype == np.float64 and c.shape == t_gps_ns.shape for c in cols):
+    n, shape = len(t_gps_ns), t_gps_ns.shape
+    if not n or t_gps_ns.dtype != _I8 or len(shape) != 1:
         return None
+    for c in (height_m, dynamic_m, vel_mps, lp, lpd, sigma_m, bias_mps2, scale):  # (a loop: all() costs 3x)
+        if type(c) is not np.ndarray or c.dtype != _F8 or c.shape != shape:
+            return None
     rows, bad, datum, datum_ok, comp = payload_kernels.run_columns(height_m, dynamic_m, vel_mps, lp, lpd,
                                                                    _STATE_MULT)
     out = RunPayload()

@@ -191,6 +191,8 @@ class PpsClock:
         # are the only ways in, and the model changes only there
         self._last_t: int | None = None
         self._last_g: GpsTime | None = None
+        self._last_ns_t: int | None = None  # gps_ns_or_none's last instant and answer, forgotten alike
+        self._last_ns: int | None = None
 
         self.edges_accepted = 0
         self.edges_rejected = 0
@@ -202,7 +204,7 @@ class PpsClock:
     # ------------------------------------------------------------------ edges
     def add_edge(self, t_mono_ns: int) -> bool:
         """Feed one PPS edge; True if accepted, False if rejected as a glitch."""
-        self._last_t = None
+        self._last_t = self._last_ns_t = None
         m = _as_int("PPS edge t_mono_ns", t_mono_ns) - self.edge_latency_ns
         if self._last_edge_ns is not None and m < self._last_edge_ns:
             raise TimeSyncError(
@@ -352,7 +354,7 @@ class PpsClock:
         ``source`` names the message stream (e.g. "NAV-PVT", "ZDA"): each
         stream's delay is calibrated on its own for the no-PPS fallback.
         """
-        self._last_t = None
+        self._last_t = self._last_ns_t = None
         r = _as_int("label t_mono_ns", t_mono_ns)
         e = _as_int("label t_gps_ns", t_gps_ns)
         if e < 0:
@@ -488,14 +490,20 @@ class PpsClock:
         callers that need no more (the processor asks for it per input, ~70 times a second), without
         the state and the ``GpsTime`` it would build where the PPS model answers (the common case)."""
         t = t_mono_ns if type(t_mono_ns) is int else _as_int("t_mono_ns", t_mono_ns)
+        if t == self._last_ns_t:  # the same instant again, no input since (a read's, then the step's)
+            return self._last_ns
+        g = None
         if self._K is not None and self._m_ref is not None:
             g, sigma = self._pps_gps(t)
-            if sigma <= _MSG_SIGMA_FLOOR_NS:  # as _convert: messages cannot beat it
-                return g
-        try:
-            return self.to_gps_ns(t).t_gps_ns
-        except TimeSyncError:
-            return None
+            if sigma > _MSG_SIGMA_FLOOR_NS:  # as _convert: below it messages cannot beat it
+                g = None
+        if g is None:
+            try:
+                g = self.to_gps_ns(t).t_gps_ns
+            except TimeSyncError:
+                pass
+        self._last_ns_t, self._last_ns = t, g
+        return g
 
     def _convert(self, t: int) -> GpsTime | None:
         state = self._pps_state(t)
