@@ -16,6 +16,7 @@ another ``--config`` (or ``--lag-s``) it is re-processed.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import shutil
 import sys
@@ -31,7 +32,7 @@ from fusion.model import SENSOR_MODELS
 from .. import schemas
 from ..errors import ConfigError, MidspanError
 from ..datum import DatumStore
-from ..mcap_read import FileReport, expand_paths, iter_messages, metadata_records, read_metadata
+from ..mcap_read import FileReport, RecordedBatch, expand_paths, iter_messages, metadata_records, read_metadata
 from ..processor import Processor, ProcessorSettings
 from . import args as kinds
 
@@ -90,11 +91,23 @@ def scale_mps2_per_lsb(part: str, range_g: float) -> float:
 
 
 def raw_items(paths: list[str], reports: list[FileReport]):
-    """The raw inputs in read order: (t_mono_ns, topic, payload, log time); a DRDY payload
-    comes as its edges (host monotonic ns), decoded once, for the sort key and the processor."""
+    """The raw inputs in read order: (t_mono_ns, topic, payload, log time). A recorded batch of
+    reads (``raw_batches``) is taken as arrays (``reprocess.reads.from_batch``: the counts of all
+    its reads as one array, the DRDY edges decoded once), its reads as tuples: ``/imu/raw``
+    (t_mono_start_ns, t_mono_ns, counts, overrun, part, odr_hz, temperature_c, dropped_sets,
+    t_mono_count_ns), ``/gnss/raw`` (t_mono_ns, bytes, source), ``/imu/drdy`` the edges (host
+    monotonic ns); a per-read message (recordings before the batches, ``/pps``) as its dict,
+    a DRDY one as its edges."""
+    from ..reprocess.reads import from_batch
+
     items = []
     order = {"/imu/raw": 0, "/imu/drdy": 1, "/gnss/raw": 2, "/pps": 3}
-    for m in iter_messages(paths, topics=RAW_TOPICS, reports=reports):
+    # in file order (the batches' reads are in read order; sorted below by their in_seq)
+    for m in iter_messages(paths, topics=RAW_TOPICS, reports=reports, columns=RAW_TOPICS):
+        if isinstance(m, RecordedBatch):
+            if len(m.columns):
+                _batch_items(m, from_batch(m), order[m.topic], items)
+            continue
         d = m.data
         # the live processing order when recorded (in_seq), else the read order
         seq = d.get("in_seq")
@@ -108,6 +121,29 @@ def raw_items(paths: list[str], reports: list[FileReport]):
                       m.log_time_ns))
     items.sort()
     return [(key, topic, d, log_ns) for (_s, _o, _i, key, topic, d, log_ns) in items]
+
+
+def _batch_items(b: RecordedBatch, r, code: int, items: list) -> None:
+    """The reads of one recorded batch (``r``: its ``RawReads``) as raw_items' entries."""
+    topic, n0 = b.topic, len(items)
+    keys, logs = r.key.tolist(), r.log_ns.tolist()
+    if topic == "/imu/raw":
+        c = b.columns
+        part = c.strs.get("part")
+        odr = c.floats["odr_hz"].tolist() if "odr_hz" in c.floats else [math.nan] * len(r)
+        temp = [None if x != x else x for x in c.floats["temperature_c"].tolist()] \
+            if "temperature_c" in c.floats else [None] * len(r)
+        v = r.values
+        reads = [(s, t, v[lo:hi], bool(ov), part, f, tc_, int(ds), tc)
+                 for (t, lo, hi, s, tc, ov, ds), f, tc_ in zip(r.rows, odr, temp)]
+    elif topic == "/gnss/raw":
+        source, v = b.columns.strs.get("source"), r.values
+        reads = [(t, v[lo:hi], source) for t, lo, hi in r.rows]
+    else:  # /imu/drdy
+        v = r.values
+        reads = [v[lo:hi] for _t, lo, hi in r.rows]
+    items.extend((k, code, n0 + i, row[0], topic, d, lg)
+                 for i, (k, row, d, lg) in enumerate(zip(keys, r.rows, reads, logs)))
 
 
 def main(args) -> int:
@@ -178,17 +214,25 @@ def replay_exact(paths: list[str], out: Path, settings: ProcessorSettings, repor
         for k, (t_mono, topic, d, log_ns) in enumerate(items):
             last_log[0] = log_ns  # the log time of what has no GPS time yet: as recorded
             if topic == "/imu/raw":
-                counts = schemas.imu_raw_counts(d)
-                tc = d.get("t_mono_count_ns")
-                batch = AccelBatch(int(d["t_mono_start_ns"]), int(d["t_mono_ns"]), counts,
-                                   counts.astype(np.float64) * scale, bool(d["overrun"]),
-                                   d.get("part", settings.part), float(d.get("odr_hz", settings.odr_hz)),
-                                   d.get("temperature_c"), int(d.get("dropped_sets", 0)),
-                                   t_mono_count_ns=None if tc is None else int(tc))
+                if type(d) is tuple:  # a read of a recorded batch (raw_items)
+                    s, e, counts, overrun, part, odr, temp, dropped, tc = d
+                    batch = AccelBatch(s, e, counts, counts.astype(np.float64) * scale, overrun,
+                                       part, odr, temp, dropped, t_mono_count_ns=tc)
+                else:
+                    counts = schemas.imu_raw_counts(d)
+                    tc = d.get("t_mono_count_ns")
+                    batch = AccelBatch(int(d["t_mono_start_ns"]), int(d["t_mono_ns"]), counts,
+                                       counts.astype(np.float64) * scale, bool(d["overrun"]),
+                                       d.get("part", settings.part), float(d.get("odr_hz", settings.odr_hz)),
+                                       d.get("temperature_c"), int(d.get("dropped_sets", 0)),
+                                       t_mono_count_ns=None if tc is None else int(tc))
                 proc.on_accel(batch)
             elif topic == "/gnss/raw":
-                proc.on_gnss_bytes(RawBytes(int(d["t_mono_ns"]), schemas.raw_bytes_data(d),
-                                            d.get("source", "gnss")))
+                if type(d) is tuple:
+                    proc.on_gnss_bytes(RawBytes(*d))
+                else:
+                    proc.on_gnss_bytes(RawBytes(int(d["t_mono_ns"]), schemas.raw_bytes_data(d),
+                                                d.get("source", "gnss")))
             elif topic == "/pps":
                 proc.on_pps(Edge(int(d["t_mono_ns"]), int(d.get("line_offset", 0)),
                                  int(d.get("global_seqno", 0)), int(d["line_seqno"]), bool(d.get("rising", True))))
