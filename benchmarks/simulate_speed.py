@@ -84,7 +84,7 @@ _RULES = (
     ("firmware_host/recorder", "recorder"), ("firmware_host/schemas.py", "recorder"),
     ("firmware_host/mcap_writer.py", "recorder"), ("firmware_host/sample_columns.py", "recorder"),
     ("firmware_host/sample_schemas.py", "recorder"), ("firmware_host/raw_batches.py", "recorder"),
-    ("firmware_host/run_batches.py", "recorder"),
+    ("firmware_host/run_batches.py", "recorder"), ("firmware_host/payload_kernels.py", "recorder"),
     ("firmware_host/", "glue"),
 )
 
