@@ -7,14 +7,22 @@ bandwidth is set by its damping (half-power width ``2 zeta f``). That is the
 record an operational modal analysis works on, and what a mode finder tuned
 on sines must survive.
 
-The process is drawn by the spectral representation method (Shinozuka &
-Deodatis 1991, "Simulation of stochastic processes by spectral
-representation", Appl. Mech. Rev. 44(4)): a sum of cosines whose amplitudes
-follow the displacement PSD ``S0 |H(f)|^2`` of each mode, with
-``H = 1 / (w_n^2 - w^2 + 2 i zeta w_n w)``, random phases and a random
-frequency inside each bin (so the sum does not repeat over the record). The
-result is a :class:`~drivers.sim.motion.SineSum`: a motion with exact
-velocity and acceleration at any time, which the twins sample like any other.
+The process is one realisation of a stationary Gaussian process with each mode's
+displacement PSD ``S0 |H(f)|^2``, ``H = 1 / (w_n^2 - w^2 + 2 i zeta w_n w)``: the
+spectral representation (Shinozuka & Deodatis 1991, "Simulation of stochastic
+processes by spectral representation", Appl. Mech. Rev. 44(4)) on the evenly spaced
+frequencies of a period several times the record's, each frequency's cosine and sine
+amplitudes independent normal draws (Rayleigh amplitudes, uniform phases: Gaussian
+for any number of lines), summed by an inverse FFT.
+Evenly spaced lines, finer than the record resolves, make a continuous spectrum:
+the periodogram of a record scatters about ``S(f)`` as a real response's does
+(chi-square with two degrees of freedom), with no isolated lines in a mode's skirt
+(a sum of a few hundred cosines spaced ever wider away from the peak, as this
+twin drew before, put lines ~16 dB over the skirt's density, which no SDOF
+response has). Height, velocity, acceleration and jerk are computed exactly on a
+grid of 16 points per period of the highest frequency and interpolated between by
+cubic Hermite polynomials through each value and its exact derivative (relative
+error below 1e-4 at the highest frequency, less at the modes below it).
 """
 from __future__ import annotations
 
@@ -22,8 +30,6 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
-
-from .motion import Sine, SineSum
 
 
 @dataclass(frozen=True)
@@ -56,71 +62,101 @@ def _sdof_psd(f_hz: np.ndarray, fn_hz: float, zeta: float) -> np.ndarray:
     return 1.0 / ((1.0 - r * r) ** 2 + (2.0 * zeta * r) ** 2)
 
 
-def ambient_sines(modes: Sequence[AmbientMode], rng: np.random.Generator,
-                  components: int = 400) -> list[Sine]:
-    """The cosines of every mode's random response, ``components`` per mode.
-
-    The frequencies are spaced as ``f = fn + zeta fn sinh(u)`` with u uniform, not
-    evenly in frequency: fine inside the half-power band, where a mode's estimate is
-    made (``zeta fn * 0.022`` for 400 components, 2 mHz for 10 Hz at 1 %, finer
-    than a 600 s record resolves, and each frequency is drawn inside its bin), and
-    widening only in proportion to the distance outside it, so no far component
-    stands alone as a line an identifier could take for a mode. The outer fifth of
-    the band is tapered (raised cosine) so its edges are no step in the spectrum.
-    Each component's amplitude is ``sqrt(2 S(f) df)`` of its own bin.
-    """
-    sines: list[Sine] = []
-    for m in modes:
-        if not (m.freq_hz > 0 and 0 < m.damping_ratio < 0.5 and m.rms_m >= 0):
-            raise ValueError(f"ambient mode needs freq_hz > 0, 0 < damping < 0.5, rms >= 0: {m}")
-        half = m.damping_ratio * m.freq_hz
-        u_hi = np.arcsinh(_BAND_HALF_WIDTHS)
-        u_lo = -min(u_hi, np.arcsinh(0.98 * m.freq_hz / half))  # not below 2 % of fn
-        u = np.linspace(u_lo, u_hi, components + 1)
-        edges = m.freq_hz + half * np.sinh(u)
-        df = np.diff(edges)
-        f = edges[:-1] + rng.uniform(0.0, 1.0, components) * df
-        uc = 0.5 * (u[:-1] + u[1:])
-        edge = np.minimum((uc - u_lo) / (u_hi - u_lo), (u_hi - uc) / (u_hi - u_lo))  # 0 at an edge
-        taper = np.where(edge < 0.1, 0.5 - 0.5 * np.cos(np.pi * edge / 0.1), 1.0)
-        amp = np.sqrt(2.0 * _sdof_psd(f, m.freq_hz, m.damping_ratio) * df * taper)
-        amp *= m.rms_m / np.sqrt(0.5 * np.sum(amp ** 2))  # the mode's variance is rms^2
-        phase = rng.uniform(0.0, 2.0 * np.pi, components)
-        sines.extend(Sine(float(fk), float(ak), float(pk)) for fk, ak, pk in zip(f, amp, phase))
-    return sines
+def _band_weights(f_hz: np.ndarray, m: AmbientMode) -> np.ndarray:
+    """Each frequency's share of the mode's variance, before scaling: ``|H|^2`` over
+    +-``_BAND_HALF_WIDTHS`` half-power widths (not below 2 % of fn), its outer fifth
+    tapered (raised cosine, in ``u = asinh((f - fn) / (zeta fn))``, so that the band's
+    edges are no step in the spectrum), 0 outside."""
+    half = m.damping_ratio * m.freq_hz
+    u_hi = np.arcsinh(_BAND_HALF_WIDTHS)
+    u_lo = -min(u_hi, np.arcsinh(0.98 * m.freq_hz / half))
+    u = np.arcsinh((f_hz - m.freq_hz) / half)
+    edge = np.minimum(u - u_lo, u_hi - u) / (u_hi - u_lo)  # 0 at an edge, < 0 outside
+    taper = np.where(edge < 0.1, 0.5 - 0.5 * np.cos(np.pi * np.clip(edge, 0.0, 0.1) / 0.1), 1.0)
+    return np.where(edge > 0, _sdof_psd(f_hz, m.freq_hz, m.damping_ratio) * taper, 0.0)
 
 
-@dataclass(frozen=True)
-class AmbientDeck(SineSum):
-    """A deck's random ambient response: a :class:`SineSum` whose truth is the modes it was drawn from."""
+def _check(m: AmbientMode) -> None:
+    if not (m.freq_hz > 0 and 0 < m.damping_ratio < 0.5 and m.rms_m >= 0):
+        raise ValueError(f"ambient mode needs freq_hz > 0, 0 < damping < 0.5, rms >= 0: {m}")
 
-    modes: tuple[AmbientMode, ...] = ()
+
+# The process's period against the record's: lines 1/(4 T) apart, four to a periodogram
+# bin of the record, so the record sees a continuous spectrum and never the repeat; and
+# at least this many lines across a mode's half-power width.
+_PERIODS_PER_RECORD = 4.0
+_LINES_PER_HALF_WIDTH = 20.0
+_GRID_PER_PERIOD = 16  # grid points per period of the band's highest frequency
+MAX_GRID_POINTS = 1 << 24  # ~0.5 GB of grid: a longer or finer deck is refused
+
+
+def _hermite(values: np.ndarray, slopes: np.ndarray, step_s: float, t_s) -> np.ndarray:
+    """The periodic grid ``values`` (slopes: their exact derivative) at times ``t_s``."""
+    t = np.asarray(t_s, dtype=float)
+    n = len(values)
+    x = np.mod(t.reshape(-1) / step_s, n)
+    i = np.minimum(x.astype(np.int64), n - 1)
+    u = x - i
+    j = i + 1
+    j[j == n] = 0
+    u2 = u * u
+    u3 = u2 * u
+    out = ((2 * u3 - 3 * u2 + 1) * values[i] + (u3 - 2 * u2 + u) * step_s * slopes[i]
+           + (3 * u2 - 2 * u3) * values[j] + (u3 - u2) * step_s * slopes[j])
+    return out.reshape(t.shape)[()]
+
+
+@dataclass(frozen=True, eq=False)
+class AmbientDeck:
+    """A deck's random ambient response (a :class:`~drivers.sim.motion.Motion`) and the
+    modes it was drawn from (its truth). Times in seconds from the trial's start; the
+    process repeats after ``period_s`` (several times the record it was drawn for)."""
+
+    modes: tuple[AmbientMode, ...]
+    period_s: float
+    step_s: float
+    grid: np.ndarray  # (4, n): height [m], velocity [m/s], acceleration [m/s^2], jerk [m/s^3] at k step_s
 
     @classmethod
-    def draw(cls, modes: Sequence[AmbientMode] = WILFORD_AMBIENT, seed: int = 0,
-             components: int = 400) -> "AmbientDeck":
+    def draw(cls, modes: Sequence[AmbientMode] = WILFORD_AMBIENT, seed: int = 0, *,
+             duration_s: float = 600.0) -> "AmbientDeck":
+        """One realisation for a record of ``duration_s`` seconds (the period is longer:
+        see ``_PERIODS_PER_RECORD``), from ``seed``."""
+        modes = tuple(modes)
+        for m in modes:
+            _check(m)
+        if not modes:
+            raise ValueError("an ambient deck needs at least one mode")
+        if not duration_s > 0:
+            raise ValueError(f"duration_s must be > 0, not {duration_s}")
+        half = min(m.damping_ratio * m.freq_hz for m in modes)
+        period = max(_PERIODS_PER_RECORD * float(duration_s), _LINES_PER_HALF_WIDTH / half)
+        top = max(m.freq_hz * (1.0 + m.damping_ratio * _BAND_HALF_WIDTHS) for m in modes)
+        n = int(np.ceil(period * top * _GRID_PER_PERIOD / 2.0)) * 2  # even: no line at Nyquist
+        if n > MAX_GRID_POINTS:
+            raise ValueError(f"an ambient deck of {period:.0f} s up to {top:.1f} Hz needs {n} grid points "
+                             f"(limit {MAX_GRID_POINTS}): draw it for a shorter record")
         rng = np.random.default_rng(seed)
-        return cls(tuple(ambient_sines(modes, rng, components)), tuple(modes))
+        f = np.arange(n // 2 + 1) / period
+        coef = np.zeros(n // 2 + 1, dtype=complex)
+        for m in modes:
+            w = _band_weights(f, m)
+            var = w * (m.rms_m ** 2 / w.sum()) if w.sum() > 0 else w  # each line's expected variance
+            # x(t) = sum a_j cos(w_j t) + b_j sin(w_j t), a_j, b_j ~ N(0, var_j): irfft's c_j = n/2 (a_j - i b_j)
+            coef += np.sqrt(var) * (rng.standard_normal(len(f)) - 1j * rng.standard_normal(len(f)))
+        coef *= n / 2.0
+        iw = 2j * np.pi * f
+        grid = np.stack([np.fft.irfft(coef * iw ** k, n) for k in range(4)])
+        return cls(modes, period, period / n, grid)
 
-    def __post_init__(self):
-        w = np.array([2.0 * np.pi * s.freq_hz for s in self.sines]).reshape(-1, 1)
-        object.__setattr__(self, "_w", w)
-        object.__setattr__(self, "_amp", np.array([s.amp_m for s in self.sines]).reshape(-1, 1))
-        object.__setattr__(self, "_ph", np.array([s.phase_rad for s in self.sines]).reshape(-1, 1))
+    def height_m(self, t_s):
+        return _hermite(self.grid[0], self.grid[1], self.step_s, t_s)
 
-    _CHUNK = 4096  # samples per evaluation block: components x chunk doubles stay small
+    def vel_mps(self, t_s):
+        return _hermite(self.grid[1], self.grid[2], self.step_s, t_s)
 
-    def _terms(self, t_s, order):
-        """All components at once, in blocks of samples (thousands of components)."""
-        t = np.asarray(t_s, dtype=float)
-        flat = t.reshape(-1)
-        out = np.empty_like(flat)
-        gain = self._amp * self._w ** order
-        for i in range(0, len(flat), self._CHUNK):
-            ph = self._w * flat[i:i + self._CHUNK].reshape(1, -1) + self._ph
-            d = np.cos(ph) if order == 1 else np.sin(ph)
-            out[i:i + self._CHUNK] = ((-gain if order == 2 else gain) * d).sum(axis=0)
-        return out.reshape(t.shape)[()]
+    def accel_mps2(self, t_s):
+        return _hermite(self.grid[2], self.grid[3], self.step_s, t_s)
 
     @property
     def modes_hz(self) -> list[float]:

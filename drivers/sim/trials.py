@@ -142,7 +142,7 @@ def ambient_trial(seed: int = 0, duration_s: float = 600.0, accel_hz: float = 12
                   gnss_hz: float = 10.0, *, modes: Sequence[AmbientMode] | None = None,
                   profile: AccelProfile | None = None, gnss_sigma_m: float = 0.005,
                   reported_sigma_m: float | None = None, multipath_amp_m: float = 0.012,
-                  base_height_m: float = 45.0, components: int = 400) -> ChannelData:
+                  base_height_m: float = 45.0) -> ChannelData:
     """A deck in random ambient response (``drivers.sim.ambient``), with gravity in the
     raw signal, multipath and white GNSS noise of ``gnss_sigma_m``.
 
@@ -155,7 +155,7 @@ def ambient_trial(seed: int = 0, duration_s: float = 600.0, accel_hz: float = 12
 
     rng = np.random.default_rng(seed)
     deck = AmbientDeck.draw(WILFORD_AMBIENT if modes is None else tuple(modes), seed=seed + 10_000,
-                            components=components)
+                            duration_s=duration_s)
     prof = profile if profile is not None else PROFILES["adxl355"]
     t_a = _epochs(duration_s, accel_hz)
     raw, b, f = accel_raw(t_a, deck.accel_mps2(t_a), prof, accel_hz, rng, gravity_mps2=G0_MPS2)

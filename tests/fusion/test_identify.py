@@ -39,7 +39,7 @@ def record(case, seed=3, duration_s=900.0):
                         scale0=0.0, sigma_scale=0.0, tau_scale_s=1000.0, bias_on_mps2=-20 * MG_MPS2,
                         scale_on=0.004)
     return ambient_trial(seed, duration_s=duration_s, modes=MODES, profile=prof, gnss_sigma_m=gs,
-                         reported_sigma_m=rep, multipath_amp_m=0.0, components=150)
+                         reported_sigma_m=rep, multipath_amp_m=0.0)
 
 
 @pytest.fixture(scope="module", params=sorted(CASES))
