@@ -60,6 +60,11 @@ What an OMA engineer does by hand, made automatic:
    is kept where its stable poles and the periodogram agree. A chi-square of three degrees
    of freedom would need 16 for 0.1 %: the margin is for spectra an SDOF sum does not model
    exactly (on the drawn decks 100-119, 100 rescued one mode and no spurious one).
+   A pole group stable at fewer orders than ``min_stable_frac`` asks (but at least
+   ``min_weak_count``) is weighed by this test alone, never by the floor: SSI's few seconds of
+   lags do not hold a weak mode beside a strong one still at every order (1.87 Hz at 0.4 mm
+   beside 1.72 Hz at 1 mm: 7 of 30 orders on one Gaussian record in twenty). The fit's band
+   stops half-way to a found mode: a neighbour's skirt is smooth, its peak is not.
 
 Free decays and forced bursts have correlations made of the same decaying
 cosines, so the same steps serve them. Pure numpy/scipy: no I/O.
@@ -111,6 +116,10 @@ class OmaSettings:
     # window's periodogram: twice the log-likelihood ratio of its fit against the floor alone
     # (``fusion.sdof_fit.mode_evidence``) at least this (step 6; 0: no such test)
     min_evidence: float = 100.0
+    # a pole group stable in fewer orders than min_stable_frac but at least this many is weighed
+    # by that test alone (step 6), never by the floor: a weak mode beside a strong one whose
+    # poles SSI's short lags do not hold still at every order (0: none)
+    min_weak_count: int = 3
 
     def __post_init__(self):
         if not (0 < self.fmin_hz < self.fmax_hz):
@@ -199,13 +208,12 @@ class _Candidate:
 
 
 def _candidates(p: Poles, sp: Spectrum, ratio: np.ndarray, band: np.ndarray, fmax: float,
-                st: OmaSettings) -> list[_Candidate]:
-    """Stable pole groups seen at enough orders, each on a lightly damped peak of its own in the
-    band: the candidates ``_judge`` then holds against the floor. At most one per peak (the
-    group seen at most orders), the ``2 max_modes`` seen at most orders."""
+                st: OmaSettings, min_count: int) -> list[_Candidate]:
+    """Stable pole groups seen at ``min_count`` orders or more, each on a lightly damped peak of
+    its own in the band: the candidates ``_judge`` then holds against the floor. At most one per
+    peak (the group seen at most orders), the ``2 max_modes`` seen at most orders."""
     f, psd = sp.freq_hz, sp.psd
     df = f[1] - f[0]
-    min_count = max(3, int(np.ceil(st.min_stable_frac * len(p.orders))))
     pre = 10 ** (st.candidate_snr_db / 10)
     by_peak: dict[int, _Candidate] = {}
     for grp in _clusters(p, st.freq_tol):
@@ -312,8 +320,13 @@ def identify_modes_and_spectrum(x: np.ndarray, fs_hz: float, st: OmaSettings) ->
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.where(floor > 0, psd / floor, 0.0)
 
-    cands = _candidates(poles, sp, ratio, band, fmax, st)
+    min_count = max(3, int(np.ceil(st.min_stable_frac * len(poles.orders))))
+    cands = _candidates(poles, sp, ratio, band, fmax, st, min_count)
     kept, floors = _judge(sp, floor, cands, thr, st)
+    if st.min_weak_count and st.min_weak_count < min_count:  # step 6's alone, after the floor's
+        peaks = {c.peak for c in cands}
+        cands = cands + [c for c in _candidates(poles, sp, ratio, band, fmax, st, st.min_weak_count)
+                         if c.peak not in peaks and c.count < min_count]
     fits = (refine_modes(y, fs, [cands[j].freq_hz for j in kept], [cands[j].damping for j in kept],
                          max_damping=st.max_damping, fmin_hz=st.fmin_hz)
             if st.refine else [None] * len(kept))
@@ -323,7 +336,7 @@ def identify_modes_and_spectrum(x: np.ndarray, fs_hz: float, st: OmaSettings) ->
         new = []
         for j in dropped:
             ft, ev = mode_evidence(y, fs, cands[j].freq_hz, cands[j].damping, max_damping=st.max_damping,
-                                   fmin_hz=st.fmin_hz)
+                                   fmin_hz=st.fmin_hz, found_hz=taken)
             if ft is None or ft.broad or not ev >= st.min_evidence:
                 continue
             # a fit run onto a found mode's resonance is that mode

@@ -28,6 +28,7 @@ Pure numpy/scipy: no I/O.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 from scipy import optimize
@@ -189,15 +190,23 @@ def refine_modes(y: np.ndarray, fs_hz: float, freq_hz, damping, *, max_damping: 
 
 
 def mode_evidence(y: np.ndarray, fs_hz: float, freq_hz: float, damping: float, *, max_damping: float = 0.1,
-                  fmin_hz: float = 0.0) -> tuple[SdofFit | None, float]:
+                  fmin_hz: float = 0.0, found_hz: Sequence[float] = ()) -> tuple[SdofFit | None, float]:
     """One proposed mode fitted alone in its band with a power-law floor (a neighbour's skirt is
     smooth there, and the floor takes it), and twice the log-likelihood ratio of that fit
-    against the floor alone: (its fit or None, the ratio; NaN where no fit)."""
+    against the floor alone: (its fit or None, the ratio; NaN where no fit). The band stops
+    half-way to any mode of ``found_hz`` inside it: a neighbour's skirt is smooth, its peak
+    is not (a proposed damping SSI overestimated widens the band onto it)."""
     f, p = periodogram(y, fs_hz)
     df = f[1] - f[0]
     z0 = float(np.clip(damping, 2e-3, 0.5 * max_damping))
     half = max(BAND_HALF_WIDTHS * z0 * freq_hz, MIN_BAND_BINS * df)
-    sel = (f >= max(freq_hz - half, fmin_hz, df)) & (f <= freq_hz + half)
+    lo, hi = max(freq_hz - half, fmin_hz, df), freq_hz + half
+    for g in found_hz:
+        if lo < g <= freq_hz:
+            lo = 0.5 * (g + freq_hz)
+        elif freq_hz < g < hi:
+            hi = 0.5 * (g + freq_hz)
+    sel = (f >= lo) & (f <= hi)
     if sel.sum() < 8:
         return None, float("nan")
     fk, pk = f[sel], p[sel]
