@@ -126,6 +126,33 @@ def _fit_group(f: np.ndarray, p: np.ndarray, f0: np.ndarray, z0: np.ndarray, flo
     bounds = ([(-1e3 * 3 * z, 1e3 * 3 * z) for z in z0] + [(lo_z, hi_z)] * n + [(None, None)] * n
               + [(None, None), (-8.0, 8.0)])
     res = optimize.minimize(nll, theta0, jac=True, method="L-BFGS-B", bounds=bounds)
+    # a fit that ran far from its start (a mode's centre by more than its start's half-power
+    # half-width, or its damping up by more than a factor 2: a mode swallowing the band) is searched again from a second start, the levels
+    # fitted first with each mode's frequency and damping held: a peak bin and a low quantile are
+    # far from the levels (a periodogram ordinate is exponential about its density), and from there
+    # the first steps can throw a mode's width and centre into a worse optimum than the one next to
+    # the start (drawn deck 109: 4.514 Hz at 0.8 %, started at SSI's 4.522 Hz, 0.9 %, fitted at
+    # 4.553 Hz, 2.5 %, 16 worse in log-likelihood than 4.519 Hz, 0.9 %). The better optimum is kept.
+    moved = np.abs(res.x[:n]) > 1e3 * z0
+    moved |= res.x[n:2 * n] - theta0[n:2 * n] > np.log(2.0)
+    if np.any(moved) or not np.isfinite(res.fun):
+        lv = np.r_[2 * n:3 * n + 2]
+
+        def nll_levels(t_lv):
+            th = theta0.copy()
+            th[lv] = t_lv
+            v, g = nll(th)
+            return v, g[lv]
+
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            r_lv = optimize.minimize(nll_levels, theta0[lv], jac=True, method="L-BFGS-B",
+                                     bounds=[bounds[k] for k in lv])
+        if np.isfinite(r_lv.fun):
+            theta1 = theta0.copy()
+            theta1[lv] = r_lv.x
+            res1 = optimize.minimize(nll, theta1, jac=True, method="L-BFGS-B", bounds=bounds)
+            if np.isfinite(res1.fun) and not res1.fun >= res.fun:
+                res = res1
     if not np.isfinite(res.fun) or res.fun > nll(theta0)[0]:
         return None
     th = res.x

@@ -245,3 +245,17 @@ def test_a_weak_mode_the_floor_drops_is_kept_where_its_fit_explains_the_periodog
     assert all(min(abs(f - m.freq_hz) for f in found) < 0.01 for m in modes), found
     without = [m.freq_hz for m in identify_modes(x, FS, dataclasses.replace(BAND, min_evidence=0.0))]
     assert min(abs(f - modes[2].freq_hz) for f in without) > 0.1, without
+
+
+def test_a_fit_that_runs_from_its_start_is_searched_again_from_fitted_levels():
+    # drawn deck 104 (a tuning deck): SSI's 10.17 Hz for 10.19 Hz at 1.7 %, 0.1 mm, the floor drops
+    # it and its fit from SSI's start ran off its resonance; searched again with the levels fitted
+    # first it is kept (step 5), as are the other four
+    from drivers.sim.ambient import draw_modes
+
+    modes = draw_modes(np.random.default_rng(104))
+    x = AmbientDeck.draw(modes, seed=10_104).height_m(np.arange(0, 600, 1 / FS))
+    found = [m.freq_hz for m in identify_modes(x, FS, BAND)]
+    assert len(found) == len(modes), found
+    assert all(min(abs(f - m.freq_hz) for f in found) < 0.01 for m in modes), found
+
