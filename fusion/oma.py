@@ -320,16 +320,19 @@ def identify_modes_and_spectrum(x: np.ndarray, fs_hz: float, st: OmaSettings) ->
     dropped = [j for j in range(len(cands)) if j not in kept]
     if st.refine and st.min_evidence > 0 and dropped:
         taken = [(cands[j].freq_hz if ft is None else ft.freq_hz) for j, ft in zip(kept, fits)]
+        taken_z = [(cands[j].damping if ft is None else ft.damping_ratio) for j, ft in zip(kept, fits)]
         new = []
         for j in dropped:
+            # the found modes whose bands overlap the candidate's are in the fit (step 6)
             ft, ev = mode_evidence(y, fs, cands[j].freq_hz, cands[j].damping, max_damping=st.max_damping,
-                                   fmin_hz=st.fmin_hz)
+                                   fmin_hz=st.fmin_hz, others=list(zip(taken, taken_z)))
             if ft is None or ft.broad or not ev >= st.min_evidence:
                 continue
             # a fit run onto a found mode's resonance is that mode
             if any(abs(g - ft.freq_hz) < max(ft.damping_ratio * ft.freq_hz, 2.0 * (f[1] - f[0])) for g in taken):
                 continue
             taken.append(ft.freq_hz)
+            taken_z.append(ft.damping_ratio)
             new.append(j)
             floors[j] = floor  # judged on the periodogram: its SNR is over the plain floor
         if new:

@@ -216,16 +216,31 @@ def refine_modes(y: np.ndarray, fs_hz: float, freq_hz, damping, *, max_damping: 
 
 
 def mode_evidence(y: np.ndarray, fs_hz: float, freq_hz: float, damping: float, *, max_damping: float = 0.1,
-                  fmin_hz: float = 0.0) -> tuple[SdofFit | None, float]:
-    """One proposed mode fitted alone in its band with a power-law floor (a neighbour's skirt is
-    smooth there, and the floor takes it), and twice the log-likelihood ratio of that fit
-    against the floor alone: (its fit or None, the ratio; NaN where no fit)."""
+                  fmin_hz: float = 0.0, others=()) -> tuple[SdofFit | None, float]:
+    """One proposed mode fitted in its band with a power-law floor (a neighbour's skirt is smooth
+    there, and the floor takes it), and twice the log-likelihood ratio of that fit against the
+    floor alone: (its fit or None, the ratio; NaN where no fit).
+
+    ``others``: (frequency, damping) of modes already found. Those whose band overlaps the proposed
+    mode's are fitted with it, in the model with it and in the one without, over the union of
+    their bands: a found mode's peak inside the band is no skirt a power law takes, and alone the
+    proposed mode's fit runs onto it (drawn deck 119: 9.27 Hz at 2 % 0.27 Hz above 9.00 Hz at
+    0.5 %, fitted at 9.05 Hz)."""
     f, p = periodogram(y, fs_hz)
     df = f[1] - f[0]
     z0 = float(np.clip(damping, 2e-3, 0.5 * max_damping))
     half = max(BAND_HALF_WIDTHS * z0 * freq_hz, MIN_BAND_BINS * df)
-    sel = (f >= max(freq_hz - half, fmin_hz, df)) & (f <= freq_hz + half)
-    if sel.sum() < 8:
+    lo, hi = freq_hz - half, freq_hz + half
+    of, oz = [], []
+    for fo, zo in others:
+        zo = float(np.clip(zo, 2e-3, 0.5 * max_damping))
+        ho = max(BAND_HALF_WIDTHS * zo * fo, MIN_BAND_BINS * df)
+        if fo - ho <= freq_hz + half and fo + ho >= freq_hz - half:
+            of.append(float(fo))
+            oz.append(zo)
+            lo, hi = min(lo, fo - ho), max(hi, fo + ho)
+    sel = (f >= max(lo, fmin_hz, df)) & (f <= hi)
+    if sel.sum() < 8 + 4 * len(of):
         return None, float("nan")
     fk, pk = f[sel], p[sel]
     floor0 = float(np.quantile(pk, 0.1))
@@ -235,7 +250,16 @@ def mode_evidence(y: np.ndarray, fs_hz: float, freq_hz: float, damping: float, *
     # a proposed mode on no resonance can send the search to absurd amplitudes (an infinite NLL,
     # which it backs off from): no warning for that
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        fits = _fit_group(fk, pk, np.array([freq_hz]), np.array([z0]), floor0, max_damping, nll_with)
+        fits = _fit_group(fk, pk, np.array(of + [freq_hz]), np.array(oz + [z0]), floor0, max_damping, nll_with)
+    if fits is None or fits[-1] is None:
+        return None, float("nan")
+    if of:
+        nll_without: list[float] = []
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            _fit_group(fk, pk, np.array(of), np.array(oz), floor0, max_damping, nll_without)
+        if not nll_without:
+            return None, float("nan")
+        return fits[-1], float(2.0 * (nll_without[0] - nll_with[0]))
 
     def nll_floor(theta):  # the same model with no mode: the floor's level at freq_hz and slope
         with np.errstate(over="ignore", invalid="ignore"):
@@ -246,6 +270,6 @@ def mode_evidence(y: np.ndarray, fs_hz: float, freq_hz: float, damping: float, *
 
     r0 = optimize.minimize(nll_floor, np.r_[np.log(floor0), 0.0], jac=True, method="L-BFGS-B",
                            bounds=[(None, None), (-8.0, 8.0)])
-    if fits is None or not np.isfinite(r0.fun):
+    if not np.isfinite(r0.fun):
         return None, float("nan")
-    return fits[0], float(2.0 * (r0.fun - nll_with[0]))
+    return fits[-1], float(2.0 * (r0.fun - nll_with[0]))

@@ -259,3 +259,15 @@ def test_a_fit_that_runs_from_its_start_is_searched_again_from_fitted_levels():
     assert len(found) == len(modes), found
     assert all(min(abs(f - m.freq_hz) for f in found) < 0.01 for m in modes), found
 
+
+def test_a_weak_broad_mode_beside_a_narrow_one_keeps_both():
+    # the bounded drawn deck 119 (a tuning deck): 9.27 Hz at 2 % 0.27 Hz above 9.00 Hz at 0.5 %,
+    # 0.05 mm each; the floor drops 9.27 Hz and the narrow mode's fit alone ran onto the pair's
+    # middle (9.09 Hz); with the found mode in the dropped one's fit (step 6) both are kept
+    from drivers.sim.ambient import draw_modes
+
+    modes = draw_modes(np.random.default_rng(119), max_accel_rms_mps2=0.2)
+    x = AmbientDeck.draw(modes, seed=10_119).height_m(np.arange(0, 600, 1 / FS))
+    found = [m.freq_hz for m in identify_modes(x, FS, BAND)]
+    for f in (modes[1].freq_hz, modes[2].freq_hz):
+        assert min(abs(g - f) for g in found) < 0.01, (f, found)

@@ -73,3 +73,20 @@ def test_a_resonance_has_evidence_and_noise_has_none():
         for f0 in (2.0, 5.0, 9.0):
             fit, ev = mode_evidence(x, FS, f0, 0.01)
             assert fit is None or fit.broad or not ev >= 100.0, (f0, fit, ev)
+
+
+def test_a_found_neighbour_inside_the_band_is_fitted_with_the_proposed_mode():
+    from fusion.sdof_fit import mode_evidence
+
+    # a weak, broad mode 0.27 Hz above a narrow one (drawn deck 119's 9.27 Hz at 2 % beside 9.00 Hz
+    # at 0.5 %): alone in its band the proposed mode's fit runs onto the narrow peak; with the
+    # found mode in the fit it stays on its own resonance, and its evidence is over the floor and
+    # that mode together
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        x = _sdof_record(rng, int(600 * FS), ((9.0, 0.005, 0.02), (9.27, 0.02, 0.03)), noise=0.02)
+        alone, _ = mode_evidence(x, FS, 9.33, 0.02)
+        assert alone is not None and abs(alone.freq_hz - 9.0) < 0.1  # 9.08-9.10 on these records
+        fit, ev = mode_evidence(x, FS, 9.33, 0.02, others=[(9.08, 0.019)])
+        assert fit is not None and not fit.broad and abs(fit.freq_hz - 9.27) < 0.06, fit
+        assert 150 < ev < 300, ev  # 182-236 on these records
