@@ -5,7 +5,7 @@ Decks: the Wilford-like set (``drivers.sim.ambient.WILFORD_AMBIENT``: 1.72, 1.87
 2.104, 2.905, 10.05 Hz, damping 0.8-1.5 %) and decks drawn by ``draw_modes`` over
 0.8-12 Hz, damping 0.5-2 %, 0.05-1.5 mm RMS, five modes at least 0.12 Hz apart;
 the ADXL355's part errors, gravity, multipath and 5 mm GNSS noise
-(``drivers.sim.trials.ambient_trial``), 600 s records at 125 Hz / 10 Hz, offline fusion.
+(``drivers.sim.trials.ambient_trial``), 600 s records (``--record-s``) at 125 Hz / 10 Hz, offline fusion.
 
 Per mode: the fraction of seeds in which a found mode lies within 0.01 Hz of it, for the
 identifier on the fused record ("found new"), the old peak picker ("found old"), the identifier
@@ -37,7 +37,14 @@ draw 0.02-0.04 g). 0.2 m/s^2 per mode is the Wilford-like deck's largest (1.72 H
 0.12 m/s^2) with room, and below the 0.5-0.7 m/s^2 that footbridge comfort limits (Setra 2006,
 EN 1990 A2) allow under crowds.
 
-    python benchmarks/ambient_modes.py --seeds 20 [--sets wilford,drawn,bounded]
+``--record-s``: each deck's record length (default 600 s, the benchmark's figures). A mode's own
+frequency scatter ``f sqrt(zeta / (2 pi f T))`` falls as 1 / sqrt(T): 12 Hz at 2 % scatters 7.7 mHz
+over 600 s, 4.5 mHz over 1800 s, so a longer record says what record length the goal's 0.01 Hz in
+95 % of seeds needs (the goal stays; the record is the user's to choose). The twin then draws
+``twin_components`` cosines per mode (400 at 600 s and in proportion above it), so its lines are as
+dense per periodogram bin as at 600 s.
+
+    python benchmarks/ambient_modes.py --seeds 20 [--sets wilford,drawn,bounded] [--record-s 600]
 """
 from __future__ import annotations
 
@@ -117,12 +124,18 @@ def error_snr_db(x, true_m, fs, cfg, truth_hz):
             for fm in truth_hz]
 
 
-def run_set(name, decks, cfg, koma_oma=None):
-    print(f"\n== {name}: {len(decks)} seeds")
+def twin_components(record_s: float) -> int:
+    """Cosines per mode for a record of ``record_s``: 400 at 600 s and in proportion above it, so
+    the twin's lines stay as dense per periodogram bin (1 / T) as on the 600 s records."""
+    return int(round(400 * max(1.0, record_s / 600.0)))
+
+
+def run_set(name, decks, cfg, koma_oma=None, record_s: float = 600.0):
+    print(f"\n== {name}: {len(decks)} seeds, {record_s:g} s records")
     rows = []  # per seed, per truth mode: (truth f, truth zeta, new mode or None, old found?, koma (f, z))
     spur_new, spur_old, acc_g = [], [], []
     for seed, modes in decks:
-        d = ambient_trial(seed, modes=modes)
+        d = ambient_trial(seed, duration_s=record_s, modes=modes, components=twin_components(record_s))
         acc_g.append(float(np.sqrt(np.mean(d.motion.accel_mps2(d.t_gnss_s) ** 2))) / 9.80665)
         r = pipeline.run(d.t_accel_s, d.accel_mps2, d.t_gnss_s, d.height_m, d.quality, d.sigma_m, cfg=cfg)
         s = r.series
@@ -274,6 +287,9 @@ def main(argv=None):
                          "RMS acceleration bounded)")
     ap.add_argument("--drawn-first-seed", type=int, default=1,
                     help="the drawn decks' first seed: 1 reports (held out), 100 is the set the settings were tuned on")
+    ap.add_argument("--record-s", type=float, default=600.0,
+                    help="each deck's record length in seconds (600: the benchmark's figures; longer says "
+                         "what record the goal needs)")
     ap.add_argument("--koma-path", default=None, help="a directory holding koma-python (cross-check only)")
     a = ap.parse_args(argv)
     koma_oma = None
@@ -287,20 +303,21 @@ def main(argv=None):
     sets = a.sets.split(",")
     if "wilford" in sets:
         rows, sn, so = run_set("Wilford-like ambient deck", [(s, WILFORD_AMBIENT) for s in range(a.seeds)], cfg,
-                               koma_oma)
+                               koma_oma, a.record_s)
         summarise(rows, sn, so, per_mode=True)
     if "drawn" in sets:
         first = a.drawn_first_seed
         drawn = [(first + s, draw_modes(np.random.default_rng(first + s))) for s in range(a.seeds)]
         rows, sn, so = run_set(f"drawn decks {first}-{first + a.seeds - 1} (0.8-12 Hz, 0.5-2 %, 0.05-1.5 mm)",
-                               drawn, cfg, koma_oma)
+                               drawn, cfg, koma_oma, a.record_s)
         summarise(rows, sn, so, per_mode=False)
     if "bounded" in sets:
         first = a.drawn_first_seed
         drawn = [(first + s, draw_modes(np.random.default_rng(first + s), max_accel_rms_mps2=MAX_MODE_ACCEL_MPS2))
                  for s in range(a.seeds)]
         rows, sn, so = run_set(f"bounded drawn decks {first}-{first + a.seeds - 1} (the same draws, each mode "
-                               f"<= {MAX_MODE_ACCEL_MPS2:g} m/s^2 RMS)", drawn, cfg, koma_oma)
+                               f"<= {MAX_MODE_ACCEL_MPS2:g} m/s^2 RMS)", drawn, cfg, koma_oma,
+                               a.record_s)
         summarise(rows, sn, so, per_mode=False)
     cpu_per_run(cfg)
 
