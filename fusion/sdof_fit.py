@@ -138,6 +138,7 @@ def _fit_group(f: np.ndarray, p: np.ndarray, f0: np.ndarray, z0: np.ndarray, flo
     if np.any(moved) or not np.isfinite(res.fun):
         lv = np.r_[2 * n:3 * n + 2]
 
+        # (a second search from levels far off can try absurd amplitudes on the way: no warning for that)
         def nll_levels(t_lv):
             th = theta0.copy()
             th[lv] = t_lv
@@ -150,7 +151,8 @@ def _fit_group(f: np.ndarray, p: np.ndarray, f0: np.ndarray, z0: np.ndarray, flo
         if np.isfinite(r_lv.fun):
             theta1 = theta0.copy()
             theta1[lv] = r_lv.x
-            res1 = optimize.minimize(nll, theta1, jac=True, method="L-BFGS-B", bounds=bounds)
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                res1 = optimize.minimize(nll, theta1, jac=True, method="L-BFGS-B", bounds=bounds)
             if np.isfinite(res1.fun) and not res1.fun >= res.fun:
                 res = res1
     if not np.isfinite(res.fun) or res.fun > nll(theta0)[0]:
