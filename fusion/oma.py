@@ -48,11 +48,14 @@ What an OMA engineer does by hand, made automatic:
    lags and scattered beyond what the record allows; SSI's values and block
    scatter stay where the fit does not converge (a steady sine: no width to
    fit), and a candidate whose fit runs to ``max_damping`` is no resonance (the
-   high-pass edge at ``fmin_hz``, a hump) and is dropped.
+   high-pass edge at ``fmin_hz``, a hump) and is dropped. A fit that runs far from its start
+   (its centre more than a half-power half-width off, its damping more than doubled) is searched
+   again with its levels fitted first, and the better optimum kept (``fusion.sdof_fit``).
 6. A candidate the floor dropped in step 3 is a mode still where its own SDOF spectrum
    explains the periodogram: fitted alone in its band with the local power-law floor
    (``fusion.sdof_fit.mode_evidence``; a neighbour's skirt is smooth there and the floor takes
-   it), twice the log-likelihood ratio against the floor alone at least ``min_evidence``, on a
+   it; a found mode whose band overlaps the candidate's is in the fit, with and without the
+   candidate, or a weak broad mode's fit runs onto a narrow neighbour's peak), twice the log-likelihood ratio against the floor alone at least ``min_evidence``, on a
    resonance of its own (not run onto a found mode), and not broad. A peak test looks at a
    bin or two; the likelihood ratio sums the mode's whole width, so a weak mode a few dB over
    a strong neighbour's skirt (7.56 Hz at 0.08 mm between 6.89 and 8.67 Hz, drawn deck 115:
