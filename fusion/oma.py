@@ -48,23 +48,25 @@ What an OMA engineer does by hand, made automatic:
    lags and scattered beyond what the record allows; SSI's values and block
    scatter stay where the fit does not converge (a steady sine: no width to
    fit), and a candidate whose fit runs to ``max_damping`` is no resonance (the
-   high-pass edge at ``fmin_hz``, a hump) and is dropped.
+   high-pass edge at ``fmin_hz``, a hump) and is dropped. A fit that runs far from its start
+   (its centre more than a half-power half-width off, its damping more than doubled) is searched
+   again with its levels fitted first, and the better optimum kept (``fusion.sdof_fit``).
 6. A candidate the floor dropped in step 3 is a mode still where its own SDOF spectrum
    explains the periodogram: fitted alone in its band with the local power-law floor
    (``fusion.sdof_fit.mode_evidence``; a neighbour's skirt is smooth there and the floor takes
-   it), twice the log-likelihood ratio against the floor alone at least ``min_evidence``, on a
+   it; a found mode whose band overlaps the candidate's is in the fit, with and without the
+   candidate, or a weak broad mode's fit runs onto a narrow neighbour's peak), twice the
+   log-likelihood ratio against the floor alone at least ``min_evidence``, on a
    resonance of its own (not run onto a found mode), and not broad. A peak test looks at a
    bin or two; the likelihood ratio sums the mode's whole width, so a weak mode a few dB over
-   a strong neighbour's skirt (7.56 Hz at 0.08 mm between 6.89 and 8.67 Hz, drawn deck 115:
-   under 6 dB over its own floor)
+   a strong neighbour's skirt (8.17 Hz at 0.065 mm between 6.47 and 9.40 Hz, drawn deck 111)
    is kept where its stable poles and the periodogram agree. A chi-square of three degrees
    of freedom would need 16 for 0.1 %: the margin is for spectra an SDOF sum does not model
    exactly (on the drawn decks 100-119, 100 rescued one mode and no spurious one).
    A pole group stable at fewer orders than ``min_stable_frac`` asks (but at least
    ``min_weak_count``) is weighed by this test alone, never by the floor: SSI's few seconds of
    lags do not hold a weak mode beside a strong one still at every order (1.87 Hz at 0.4 mm
-   beside 1.72 Hz at 1 mm: 7 of 30 orders on one Gaussian record in twenty). The fit's band
-   stops half-way to a found mode: a neighbour's skirt is smooth, its peak is not.
+   beside 1.72 Hz at 1 mm: 7 of 30 orders on one Gaussian record in twenty).
 
 Free decays and forced bursts have correlations made of the same decaying
 cosines, so the same steps serve them. Pure numpy/scipy: no I/O.
@@ -333,16 +335,19 @@ def identify_modes_and_spectrum(x: np.ndarray, fs_hz: float, st: OmaSettings) ->
     dropped = [j for j in range(len(cands)) if j not in kept]
     if st.refine and st.min_evidence > 0 and dropped:
         taken = [(cands[j].freq_hz if ft is None else ft.freq_hz) for j, ft in zip(kept, fits)]
+        taken_z = [(cands[j].damping if ft is None else ft.damping_ratio) for j, ft in zip(kept, fits)]
         new = []
         for j in dropped:
+            # the found modes whose bands overlap the candidate's are in the fit (step 6)
             ft, ev = mode_evidence(y, fs, cands[j].freq_hz, cands[j].damping, max_damping=st.max_damping,
-                                   fmin_hz=st.fmin_hz, found_hz=taken)
+                                   fmin_hz=st.fmin_hz, others=list(zip(taken, taken_z)))
             if ft is None or ft.broad or not ev >= st.min_evidence:
                 continue
             # a fit run onto a found mode's resonance is that mode
             if any(abs(g - ft.freq_hz) < max(ft.damping_ratio * ft.freq_hz, 2.0 * (f[1] - f[0])) for g in taken):
                 continue
             taken.append(ft.freq_hz)
+            taken_z.append(ft.damping_ratio)
             new.append(j)
             floors[j] = floor  # judged on the periodogram: its SNR is over the plain floor
         if new:
@@ -358,8 +363,11 @@ def identify_modes_and_spectrum(x: np.ndarray, fs_hz: float, st: OmaSettings) ->
     modes = []
     for j in kept:
         c, fit, fl = cands[j], fit_of[j], floors[j]
-        # a candidate whose fit runs to max_damping is no resonance (see step 5)
-        if fit is not None and fit.broad:
+        # a candidate whose fit runs to max_damping is no resonance (see step 5), nor one of a
+        # width the record resolves whose frequency the fit does not place within that width
+        # (a steady sine has no width: its Fisher sigma says nothing)
+        if fit is not None and (fit.broad or (fit.damping_ratio * fit.freq_hz >= 1.0 / duration_s
+                                              and not fit.freq_std_hz <= fit.damping_ratio * fit.freq_hz)):
             continue
         amp = peak_amplitude(sp, fl, c.peak)
         snr_db = float(10 * np.log10(psd[c.peak] / fl[c.peak]))

@@ -28,7 +28,6 @@ Pure numpy/scipy: no I/O.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 from scipy import optimize
@@ -127,6 +126,35 @@ def _fit_group(f: np.ndarray, p: np.ndarray, f0: np.ndarray, z0: np.ndarray, flo
     bounds = ([(-1e3 * 3 * z, 1e3 * 3 * z) for z in z0] + [(lo_z, hi_z)] * n + [(None, None)] * n
               + [(None, None), (-8.0, 8.0)])
     res = optimize.minimize(nll, theta0, jac=True, method="L-BFGS-B", bounds=bounds)
+    # a fit that ran far from its start (a mode's centre by more than its start's half-power
+    # half-width, or its damping up by more than a factor 2: a mode swallowing the band) is searched again from a second start, the levels
+    # fitted first with each mode's frequency and damping held: a peak bin and a low quantile are
+    # far from the levels (a periodogram ordinate is exponential about its density), and from there
+    # the first steps can throw a mode's width and centre into a worse optimum than the one next to
+    # the start (drawn deck 109: 4.514 Hz at 0.8 %, started at SSI's 4.522 Hz, 0.9 %, fitted at
+    # 4.553 Hz, 2.5 %, 16 worse in log-likelihood than 4.519 Hz, 0.9 %). The better optimum is kept.
+    moved = np.abs(res.x[:n]) > 1e3 * z0
+    moved |= res.x[n:2 * n] - theta0[n:2 * n] > np.log(2.0)
+    if np.any(moved) or not np.isfinite(res.fun):
+        lv = np.r_[2 * n:3 * n + 2]
+
+        # (a second search from levels far off can try absurd amplitudes on the way: no warning for that)
+        def nll_levels(t_lv):
+            th = theta0.copy()
+            th[lv] = t_lv
+            v, g = nll(th)
+            return v, g[lv]
+
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            r_lv = optimize.minimize(nll_levels, theta0[lv], jac=True, method="L-BFGS-B",
+                                     bounds=[bounds[k] for k in lv])
+        if np.isfinite(r_lv.fun):
+            theta1 = theta0.copy()
+            theta1[lv] = r_lv.x
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                res1 = optimize.minimize(nll, theta1, jac=True, method="L-BFGS-B", bounds=bounds)
+            if np.isfinite(res1.fun) and not res1.fun >= res.fun:
+                res = res1
     if not np.isfinite(res.fun) or res.fun > nll(theta0)[0]:
         return None
     th = res.x
@@ -190,24 +218,31 @@ def refine_modes(y: np.ndarray, fs_hz: float, freq_hz, damping, *, max_damping: 
 
 
 def mode_evidence(y: np.ndarray, fs_hz: float, freq_hz: float, damping: float, *, max_damping: float = 0.1,
-                  fmin_hz: float = 0.0, found_hz: Sequence[float] = ()) -> tuple[SdofFit | None, float]:
-    """One proposed mode fitted alone in its band with a power-law floor (a neighbour's skirt is
-    smooth there, and the floor takes it), and twice the log-likelihood ratio of that fit
-    against the floor alone: (its fit or None, the ratio; NaN where no fit). The band stops
-    half-way to any mode of ``found_hz`` inside it: a neighbour's skirt is smooth, its peak
-    is not (a proposed damping SSI overestimated widens the band onto it)."""
+                  fmin_hz: float = 0.0, others=()) -> tuple[SdofFit | None, float]:
+    """One proposed mode fitted in its band with a power-law floor (a neighbour's skirt is smooth
+    there, and the floor takes it), and twice the log-likelihood ratio of that fit against the
+    floor alone: (its fit or None, the ratio; NaN where no fit).
+
+    ``others``: (frequency, damping) of modes already found. Those whose band overlaps the proposed
+    mode's are fitted with it, in the model with it and in the one without, over the union of
+    their bands: a found mode's peak inside the band is no skirt a power law takes, and alone the
+    proposed mode's fit runs onto it (drawn deck 119: 9.27 Hz at 2 % 0.27 Hz above 9.00 Hz at
+    0.5 %, fitted at 9.05 Hz)."""
     f, p = periodogram(y, fs_hz)
     df = f[1] - f[0]
     z0 = float(np.clip(damping, 2e-3, 0.5 * max_damping))
     half = max(BAND_HALF_WIDTHS * z0 * freq_hz, MIN_BAND_BINS * df)
-    lo, hi = max(freq_hz - half, fmin_hz, df), freq_hz + half
-    for g in found_hz:
-        if lo < g <= freq_hz:
-            lo = 0.5 * (g + freq_hz)
-        elif freq_hz < g < hi:
-            hi = 0.5 * (g + freq_hz)
-    sel = (f >= lo) & (f <= hi)
-    if sel.sum() < 8:
+    lo, hi = freq_hz - half, freq_hz + half
+    of, oz = [], []
+    for fo, zo in others:
+        zo = float(np.clip(zo, 2e-3, 0.5 * max_damping))
+        ho = max(BAND_HALF_WIDTHS * zo * fo, MIN_BAND_BINS * df)
+        if fo - ho <= freq_hz + half and fo + ho >= freq_hz - half:
+            of.append(float(fo))
+            oz.append(zo)
+            lo, hi = min(lo, fo - ho), max(hi, fo + ho)
+    sel = (f >= max(lo, fmin_hz, df)) & (f <= hi)
+    if sel.sum() < 8 + 4 * len(of):
         return None, float("nan")
     fk, pk = f[sel], p[sel]
     floor0 = float(np.quantile(pk, 0.1))
@@ -217,7 +252,16 @@ def mode_evidence(y: np.ndarray, fs_hz: float, freq_hz: float, damping: float, *
     # a proposed mode on no resonance can send the search to absurd amplitudes (an infinite NLL,
     # which it backs off from): no warning for that
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        fits = _fit_group(fk, pk, np.array([freq_hz]), np.array([z0]), floor0, max_damping, nll_with)
+        fits = _fit_group(fk, pk, np.array(of + [freq_hz]), np.array(oz + [z0]), floor0, max_damping, nll_with)
+    if fits is None or fits[-1] is None:
+        return None, float("nan")
+    if of:
+        nll_without: list[float] = []
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            _fit_group(fk, pk, np.array(of), np.array(oz), floor0, max_damping, nll_without)
+        if not nll_without:
+            return None, float("nan")
+        return fits[-1], float(2.0 * (nll_without[0] - nll_with[0]))
 
     def nll_floor(theta):  # the same model with no mode: the floor's level at freq_hz and slope
         with np.errstate(over="ignore", invalid="ignore"):
@@ -228,6 +272,6 @@ def mode_evidence(y: np.ndarray, fs_hz: float, freq_hz: float, damping: float, *
 
     r0 = optimize.minimize(nll_floor, np.r_[np.log(floor0), 0.0], jac=True, method="L-BFGS-B",
                            bounds=[(None, None), (-8.0, 8.0)])
-    if fits is None or not np.isfinite(r0.fun):
+    if not np.isfinite(r0.fun):
         return None, float("nan")
-    return fits[0], float(2.0 * (r0.fun - nll_with[0]))
+    return fits[-1], float(2.0 * (r0.fun - nll_with[0]))

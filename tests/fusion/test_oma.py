@@ -5,7 +5,7 @@ import pytest
 from drivers.sim.ambient import AmbientDeck, AmbientMode
 from drivers.sim.motion import DampedMode, ModeSum
 from fusion.errors import FusionError
-from fusion.oma import OmaSettings, identify_modes
+from fusion.oma import OmaSettings, identify_modes, prepare
 from fusion.ssi import block_toeplitz, correlations, left_singular_vectors, ssi_cov
 
 FS = 50.0
@@ -251,3 +251,33 @@ def test_a_weak_mode_the_floor_drops_is_kept_where_its_fit_explains_the_periodog
     assert min(abs(f - modes[3].freq_hz) for f in found) < 0.01, found
     without = [m.freq_hz for m in identify_modes(x, FS, dataclasses.replace(BAND, min_evidence=0.0))]
     assert min(abs(f - modes[3].freq_hz) for f in without) > 0.1, without
+
+
+def test_a_fit_that_runs_from_its_start_is_searched_again_from_fitted_levels():
+    # drawn deck 106 (a tuning deck): 11.80 Hz at 0.73 %, 0.14 mm, 0.2 Hz above 11.60 Hz at 1.4 mm.
+    # Fitted from the truth itself, with the levels started at a peak bin and a low quantile, its
+    # damping ran to 14 times the truth's (a mode swallowing its band); searched again with the
+    # levels fitted first, it stays at its resonance (step 5)
+    from drivers.sim.ambient import draw_modes
+    from fusion.sdof_fit import refine_modes
+
+    modes = draw_modes(np.random.default_rng(106))
+    x = AmbientDeck.draw(modes, seed=10_106, duration_s=600.0).height_m(np.arange(0, 600, 1 / FS))
+    y, fs = prepare(x, FS, BAND)
+    fits = refine_modes(y, fs, [m.freq_hz for m in modes], [m.damping_ratio for m in modes], fmin_hz=BAND.fmin_hz)
+    for ft, m in zip(fits, modes):
+        assert ft is not None and abs(ft.freq_hz - m.freq_hz) < 0.01, (m, ft)
+        assert 0.5 < ft.damping_ratio / m.damping_ratio < 1.5, (m, ft)
+
+
+def test_a_dropped_candidate_is_fitted_with_its_found_neighbours():
+    # drawn deck 107 (a tuning deck): 8.064 Hz at 0.83 %, 0.058 mm, 0.97 Hz below 9.03 Hz at 0.57 mm.
+    # The floor drops it; fitted alone in its band its evidence fell short beside the found
+    # 9.03 Hz's peak; with the found mode in the fit, with and without it (step 6), it is kept
+    from drivers.sim.ambient import draw_modes
+
+    modes = draw_modes(np.random.default_rng(107))
+    x = AmbientDeck.draw(modes, seed=10_107, duration_s=600.0).height_m(np.arange(0, 600, 1 / FS))
+    found = [m.freq_hz for m in identify_modes(x, FS, BAND)]
+    assert min(abs(g - modes[3].freq_hz) for g in found) < 0.01, found
+    assert all(min(abs(g - m.freq_hz) for m in modes) < 0.01 for g in found), found  # none spurious
