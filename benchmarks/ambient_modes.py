@@ -16,7 +16,8 @@ estimator does on this record with no sensor noise); the frequency scatter of th
 ("sd f") and of the oracle ("or sd f") about the truth, so the estimator's shortfall reads
 apart from the record's. (The twin is a Gaussian process, so its records scatter as a real
 response's, f sqrt(zeta / (2 pi f T)) about the truth.) Also
-spurious modes (found, none of the truth within 0.01 Hz) per seed; the damping
+spurious modes (found, none of the truth within 0.01 Hz) per seed, and of those the false ones
+(none within ``FALSE_HZ``, 0.05 Hz: no misestimate of a true mode); the damping
 ratio's relative error for modes found 10 dB or more above the noise floor, and
 the fraction of those whose error is within 2 stated sigmas, and the same within 25 % for the
 oracle ("or <=25%"). Beside the all-modes figures, the same for the modes the record lets
@@ -69,6 +70,11 @@ from fusion.spectrum import find_modes, noise_floor  # noqa: E402
 
 TOL_HZ = 0.01
 MAX_MODE_ACCEL_MPS2 = 0.2  # the bounded draw's limit on each mode's RMS acceleration
+
+
+# a found mode this far from every true one is no misestimate of one (a 600 s record scatters a
+# mode by at most ~8 mHz, 12 Hz at 2 %): a false mode, counted apart from the spurious ones
+FALSE_HZ = 0.05
 
 
 def match(truth_hz, found):
@@ -126,7 +132,7 @@ def error_snr_db(x, true_m, fs, cfg, truth_hz):
 def run_set(name, decks, cfg, koma_oma=None, record_s: float = 600.0):
     print(f"\n== {name}: {len(decks)} seeds, {record_s:g} s records")
     rows = []  # per seed, per truth mode: (truth f, truth zeta, new mode or None, old found?, koma (f, z))
-    spur_new, spur_old, acc_g = [], [], []
+    spur_new, spur_old, acc_g, false_new = [], [], [], []
     for seed, modes in decks:
         d = ambient_trial(seed, duration_s=record_s, modes=modes)
         acc_g.append(float(np.sqrt(np.mean(d.motion.accel_mps2(d.t_gnss_s) ** 2))) / 9.80665)
@@ -143,6 +149,7 @@ def run_set(name, decks, cfg, koma_oma=None, record_s: float = 600.0):
         oracle = refine_modes(yt, fst, truth, [m.damping_ratio for m in d.motion.modes])
         spur_new.append(sn)
         spur_old.append(so)
+        false_new.append(sum(min(abs(m.freq_hz - f) for f in truth) > FALSE_HZ for m in r.modes["fused"]))
         snr = truth_snr_db(s.height_m, fs, cfg, truth)
         snr_err = error_snr_db(s.height_m, true_m, fs, cfg, truth)
         kf = kz = None
@@ -158,6 +165,9 @@ def run_set(name, decks, cfg, koma_oma=None, record_s: float = 600.0):
             rows.append((tm.freq_hz, tm.damping_ratio, new.get(i), i in old, k, i in ideal, snr[i], near, oracle[i],
                          gap, s.time_s[-1] - s.time_s[0], snr_err[i]))
     print(f"the decks' RMS acceleration: {min(acc_g):.3f}-{max(acc_g):.3f} g")
+    fn = np.array(false_new)
+    print(f"false modes (no true mode within {FALSE_HZ:g} Hz: a spurious mode beyond a true one's misestimate) "
+          f"per seed: mean {fn.mean():.2f}, max {fn.max()}, seeds with <= 1: {np.mean(fn <= 1):.2f}")
     return rows, spur_new, spur_old
 
 
