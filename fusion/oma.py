@@ -323,12 +323,12 @@ def identify_modes_and_spectrum(x: np.ndarray, fs_hz: float, st: OmaSettings) ->
         ratio = np.where(floor > 0, psd / floor, 0.0)
 
     min_count = max(3, int(np.ceil(st.min_stable_frac * len(poles.orders))))
-    cands = _candidates(poles, sp, ratio, band, fmax, st, min_count)
+    # the weak groups (held at fewer orders) are step 6's alone: after the floor's, not in its judgement
+    weakest = min(min_count, st.min_weak_count) if st.min_weak_count else min_count
+    every = _candidates(poles, sp, ratio, band, fmax, st, weakest)
+    cands = [c for c in every if c.count >= min_count]
     kept, floors = _judge(sp, floor, cands, thr, st)
-    if st.min_weak_count and st.min_weak_count < min_count:  # step 6's alone, after the floor's
-        peaks = {c.peak for c in cands}
-        cands = cands + [c for c in _candidates(poles, sp, ratio, band, fmax, st, st.min_weak_count)
-                         if c.peak not in peaks and c.count < min_count]
+    cands += [c for c in every if c.count < min_count]
     fits = (refine_modes(y, fs, [cands[j].freq_hz for j in kept], [cands[j].damping for j in kept],
                          max_damping=st.max_damping, fmin_hz=st.fmin_hz)
             if st.refine else [None] * len(kept))
