@@ -474,6 +474,19 @@ def _rounded(values: list[float], step: float | None) -> list[float | None]:
     return out
 
 
+def _once_value(x: float, step: float | None) -> float | None:
+    """A slow state's one value a message: rounded to its step (per unit; None: as given),
+    None where not finite."""
+    return None if not math.isfinite(x) else (x if step is None else round(x * step) / step)
+
+
+def _with_none(values: np.ndarray, finite: np.ndarray) -> list:
+    """A column's values as a list, None where not ``finite`` (JSON's null: no value), in C."""
+    row = values.astype(object)
+    row[~finite] = None
+    return row.tolist()
+
+
 def _samples(topic: str, t_gps_ns: Any, fields: Sequence[tuple[str, Any]], extra: Mapping[str, Any]) -> dict:
     """Equal-length arrays for one run of samples: ``t_gps_ns`` and each field.
 
@@ -505,9 +518,7 @@ def _samples(topic: str, t_gps_ns: Any, fields: Sequence[tuple[str, Any]], extra
             a = np.asarray(v, dtype=np.float64).reshape(-1)
             if a.size not in (1, n):
                 raise ValueError(f"{k}: {a.size} values for {n} sample times")
-            x = float(a[-1])
-            step = per_unit.get(k)
-            out[k] = None if not math.isfinite(x) else (x if step is None else round(x * step) / step)
+            out[k] = _once_value(float(a[-1]), per_unit.get(k))
         items = [kv for kv in items if kv[0] not in once]
         if not items:
             return out
@@ -533,10 +544,8 @@ def _samples(topic: str, t_gps_ns: Any, fields: Sequence[tuple[str, Any]], extra
         q[keep] = r[keep]
     lists = q.tolist()
     finite = np.isfinite(q)
-    for i in np.flatnonzero(~finite.all(axis=1)):  # a field with a gap: its NaN None, in C
-        row = q[i].astype(object)
-        row[~finite[i]] = None
-        lists[i] = row.tolist()
+    for i in np.flatnonzero(~finite.all(axis=1)):  # a field with a gap
+        lists[i] = _with_none(q[i], finite[i])
     for (k, _v), row in zip(items, lists):
         out[k] = row
     return out
@@ -644,15 +653,12 @@ def _fusion_state_run(t_gps_ns: Any, height_m: Any, sigma_m: Any, dynamic_m: Any
     per_unit = sample_schemas.steps_per_unit("/fusion/state")
     # the slow states: the run's last value, as _samples takes them (a zero rounded is +0.0 there)
     for k, v in zip(_STATE_ONCE + (("long_period_last_m",) if comp else ()), (sigma_m, bias_mps2, scale, lp)):
-        x = float(v[-1])
-        step = per_unit.get(k)
-        out[k] = None if not math.isfinite(x) else (x if step is None else round(x * step) / step)
+        out[k] = _once_value(float(v[-1]), per_unit.get(k))
     lists = rows.tolist()
     for i, k in enumerate(_STATE_COLUMNS):
         if (i == 3 and comp) or (i == 4 and datum_ok):
             continue  # derived from height_m - dynamic_m, or from the datum: not written
-        out[k] = lists[i] if not bad[i] else [None] * n if bad[i] == n else [
-            x if math.isfinite(x) else None for x in lists[i]]
+        out[k] = _with_none(rows[i], np.isfinite(rows[i])) if bad[i] else lists[i]
     if datum_ok:
         out["datum_m"] = float(datum)
     if comp:
