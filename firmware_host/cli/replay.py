@@ -16,7 +16,6 @@ another ``--config`` (or ``--lag-s``) it is re-processed.
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import shutil
 import sys
@@ -130,7 +129,7 @@ def _batch_items(b: RecordedBatch, r, code: int, items: list) -> None:
     if topic == "/imu/raw":
         c = b.columns
         part = c.strs.get("part")
-        odr = c.floats["odr_hz"].tolist() if "odr_hz" in c.floats else [math.nan] * len(r)
+        odr = c.floats["odr_hz"].tolist() if "odr_hz" in c.floats else [None] * len(r)
         temp = [None if x != x else x for x in c.floats["temperature_c"].tolist()] \
             if "temperature_c" in c.floats else [None] * len(r)
         v = r.values
@@ -216,8 +215,10 @@ def replay_exact(paths: list[str], out: Path, settings: ProcessorSettings, repor
             if topic == "/imu/raw":
                 if type(d) is tuple:  # a read of a recorded batch (raw_items)
                     s, e, counts, overrun, part, odr, temp, dropped, tc = d
+                    # absent part or rate: the settings', as for a per-read message below
                     batch = AccelBatch(s, e, counts, counts.astype(np.float64) * scale, overrun,
-                                       part, odr, temp, dropped, t_mono_count_ns=tc)
+                                       settings.part if part is None else part,
+                                       settings.odr_hz if odr is None else odr, temp, dropped, t_mono_count_ns=tc)
                 else:
                     counts = schemas.imu_raw_counts(d)
                     tc = d.get("t_mono_count_ns")
