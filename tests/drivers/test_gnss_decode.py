@@ -406,6 +406,17 @@ def _reads_of(data: bytes, rng: random.Random, aligned: bool) -> list[bytes]:
     return out + ([data[prev:]] if prev < len(data) else [])
 
 
+def _read_by_read(dec, reads) -> list:
+    """What ``feed`` gives each read (read k at time k), and how many bad frames it added:
+    what ``feed_reads`` must give."""
+    out = []
+    for t, chunk in enumerate(reads):
+        c = dec.counters
+        bad0 = c.bad_checksum + c.bad_length + c.truncated
+        out.append((dec.feed(chunk, t), c.bad_checksum + c.bad_length + c.truncated - bad0))
+    return out
+
+
 @pytest.mark.parametrize("epochs_only", [False, True], ids=["live", "reprocess"])
 @pytest.mark.parametrize("name", CAPTURES)
 def test_reads_decoded_at_once_give_what_they_give_one_by_one(name, epochs_only):
@@ -416,11 +427,7 @@ def test_reads_decoded_at_once_give_what_they_give_one_by_one(name, epochs_only)
     for aligned in (True, False):
         reads = _reads_of(data, rng, aligned)
         one = StreamDecoder(epochs_only=epochs_only)
-        want = []
-        for t, chunk in enumerate(reads):
-            c = one.counters
-            bad0 = c.bad_checksum + c.bad_length + c.truncated
-            want.append((one.feed(chunk, t), c.bad_checksum + c.bad_length + c.truncated - bad0))
+        want = _read_by_read(one, reads)
         want_end = one.flush()
         many = StreamDecoder(epochs_only=epochs_only)
         got = []
@@ -476,11 +483,7 @@ def test_a_message_of_another_version_goes_to_pyubx2_in_a_block_as_read_by_read(
     data = bytes(data)
     reads = _reads_of(data, random.Random(3), True)
     one = StreamDecoder(epochs_only=True)
-    want = []
-    for t, chunk in enumerate(reads):
-        c = one.counters
-        bad0 = c.bad_checksum + c.bad_length + c.truncated
-        want.append((one.feed(chunk, t), c.bad_checksum + c.bad_length + c.truncated - bad0))
+    want = _read_by_read(one, reads)
     many = StreamDecoder(epochs_only=True)
     ends = [sum(map(len, reads[:j + 1])) for j in range(len(reads))]
     assert many.feed_reads(data, ends, list(range(len(reads)))) == want
