@@ -57,6 +57,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")  # the Pi budget is per core; thre
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
+from scipy import special  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
@@ -171,6 +172,53 @@ def run_set(name, decks, cfg, koma_oma=None, record_s: float = 600.0):
     return rows, spur_new, spur_old
 
 
+# the stated frequency sigma at which TOL_HZ is 1.96 sigmas: a fit that places a mode this well
+# places it within TOL_HZ in 95 % of records, the goal's rate
+RESOLVED_SIGMA_HZ = TOL_HZ / 1.96
+
+
+def oracle_resolved(r) -> bool:
+    """The oracle's hit (within TOL_HZ) on a frequency its own Fisher information holds to
+    ``RESOLVED_SIGMA_HZ``: the record, not its start at the truth, placed it (see ``honest_bound``)."""
+    o = r[8]
+    return o is not None and abs(o.freq_hz - r[0]) <= TOL_HZ and o.freq_std_hz <= RESOLVED_SIGMA_HZ
+
+
+def oracle_expected(r) -> float:
+    """The chance that an efficient estimator places this mode within TOL_HZ on this record:
+    P(|e| <= TOL_HZ), e ~ N(0, the oracle's stated sigma); 0 where the oracle has no fit."""
+    o = r[8]
+    if o is None or not np.isfinite(o.freq_std_hz) or not o.freq_std_hz > 0:
+        return 0.0
+    return float(special.erf(TOL_HZ / (o.freq_std_hz * np.sqrt(2.0))))
+
+
+def honest_bound(rows):
+    """What the record allows: the oracle's hits counted only where the record resolves them.
+
+    The oracle is started at the truth, and where the periodogram holds no information on a
+    mode's frequency (a weak mode under a strong neighbour's skirt: the likelihood is flat
+    there) its fit stays at the start and counts a hit, with a stated sigma of tens of mHz to
+    kHz. Its sigma is the Fisher information at its optimum, the Cramer-Rao bound of the record
+    for the model it fits; it tells the truth where it is small (printed: rms of the oracle's
+    error over its sigma), so it, not whether the fit moved (a resolved fit moves by its own
+    scatter, which may be nothing; an unresolved one can move its damping and not its centre),
+    says which hits are the record's. Two figures: the modes *resolved* (a hit with a stated
+    sigma <= ``RESOLVED_SIGMA_HZ``: within 0.01 Hz in 95 % of records, the goal's standard),
+    and the share an efficient estimator is *expected* to find within 0.01 Hz (the mean of
+    ``oracle_expected``: a mode of 7 mHz sigma counts 0.85, a flat fit 0)."""
+    res = [r for r in rows if oracle_resolved(r)]
+    exp = float(np.mean([oracle_expected(r) for r in rows]))
+    fit = [r for r in rows if r[8] is not None and r[8].freq_std_hz < 2 * TOL_HZ]
+    z = np.array([(r[8].freq_hz - r[0]) / r[8].freq_std_hz for r in fit])
+    print(f"  what the record allows: the oracle's hits with a stated sigma <= {RESOLVED_SIGMA_HZ * 1e3:.1f} mHz "
+          f"(resolved) {len(res)} of {len(rows)} ({len(res) / len(rows):.2f}); its expected share within "
+          f"{TOL_HZ:g} Hz {exp:.2f} (all its hits {np.mean([r[8] is not None and abs(r[8].freq_hz - r[0]) <= TOL_HZ for r in rows]):.2f}); "
+          f"of the resolved modes found new {np.mean([r[2] is not None for r in res]) if res else np.nan:.2f}, "
+          f"on truth {np.mean([r[5] for r in res]) if res else np.nan:.2f}; the oracle's error over its sigma "
+          f"(sigma < {2 * TOL_HZ:g} Hz, {len(z)} fits): rms {np.sqrt(np.mean(z ** 2)) if len(z) else np.nan:.2f}")
+
+
 def med(a) -> float:
     return float(np.median(a)) if len(a) else float("nan")
 
@@ -183,7 +231,7 @@ def summarise(rows, spur_new, spur_old, per_mode: bool):
         groups.setdefault(keyf(r), []).append(r)
     print(f"{'mode':>8} {'found new':>10} {'found old':>10} {'on truth':>9} {'zeta':>6} {'n>=10dB':>8} "
           f"{'|dz/z| med':>10} {'<=25%':>6} {'in 2 sd':>8} {'|df| med Hz':>11} {'koma |df|':>10} {'koma |dz/z|':>11} "
-          f"{'sd f Hz':>8} {'oracle f':>9} {'or <=25%':>9} {'or sd f':>8}")
+          f"{'sd f Hz':>8} {'oracle f':>9} {'or res':>7} {'or exp':>7} {'or <=25%':>9} {'or sd f':>8}")
     for k, g in groups.items():
         fn = np.mean([r[2] is not None for r in g])
         fo = np.mean([r[3] for r in g])
@@ -205,7 +253,8 @@ def summarise(rows, spur_new, spur_old, per_mode: bool):
         print(f"{k!s:>8} {fn:>10.2f} {fo:>10.2f} {fi:>9.2f} {zeta:>6.3f} {len(strong):>8d} "
               f"{med(rel):>10.3f} {np.mean(rel <= 0.25) if len(rel) else np.nan:>6.2f} "
               f"{np.mean(sd_ok) if len(sd_ok) else np.nan:>8.2f} {med(dfs):>11.4f} {med(kd):>10.4f} {med(kr):>11.3f} "
-              f"{isd:>8.4f} {of:>9.2f} {oz:>9.2f} {osd:>8.4f}")
+              f"{isd:>8.4f} {of:>9.2f} {np.mean([oracle_resolved(r) for r in g]):>7.2f} "
+              f"{np.mean([oracle_expected(r) for r in g]):>7.2f} {oz:>9.2f} {osd:>8.4f}")
     for lo, hi in ((10.0, np.inf), (6.0, 10.0), (-np.inf, 6.0)):
         g = [r for r in rows if lo <= r[6] < hi]
         if g:
@@ -215,6 +264,7 @@ def summarise(rows, spur_new, spur_old, per_mode: bool):
     in_sd = [r[7] is not None and abs(r[7].freq_hz - r[0]) <= max(TOL_HZ, 2 * r[7].freq_std_hz) for r in rows]
     print(f"  found within 0.01 Hz or 2 stated sigma (new): {np.mean(in_sd):.2f}")
     identifiable(rows)
+    honest_bound(rows)
     sn, so = np.array(spur_new), np.array(spur_old)
     all_found = {}
     for i, r in enumerate(rows):
@@ -252,9 +302,11 @@ def identifiable(rows, min_snr_db: float = 10.0):
     for r in missed:
         near = "none" if r[7] is None else f"{r[7].freq_hz - r[0]:+.4f} Hz"
         orc = r[8] is not None and abs(r[8].freq_hz - r[0]) <= TOL_HZ
+        orc_sd = "none" if r[8] is None else f"{r[8].freq_std_hz * 1e3:.3g} mHz"
         print(f"    missed {r[0]:7.3f} Hz zeta {r[1]:.4f} snr {r[11]:5.1f} dB over the error, {r[6]:5.1f} over the floor; gap {r[9]:.3f} Hz "
               f"scatter {record_scatter_hz(r[0], r[1], r[10]):.4f} Hz nearest found {near:>12} "
-              f"oracle {'yes' if orc else 'no'} on truth {'yes' if r[5] else 'no'}")
+              f"oracle {'yes' if orc else 'no'} (sigma {orc_sd}{', resolved' if oracle_resolved(r) else ''}) "
+              f"on truth {'yes' if r[5] else 'no'}")
 
 
 def cpu_per_run(cfg, odr_hz=125.0):
