@@ -22,7 +22,19 @@ ratio's relative error for modes found 10 dB or more above the noise floor, and
 the fraction of those whose error is within 2 stated sigmas, and the same within 25 % for the
 oracle ("or <=25%"). Beside the all-modes figures, the same for the modes the record lets
 anyone find within 0.01 Hz in 95 % of seeds (``identifiable``: its own frequency scatter and
-its height over the record's error floor), and each missed mode with its SNR, gap, damping and scatter. The CPU of one
+its height over the record's error floor), and each missed mode with its SNR, gap, damping and scatter.
+
+What the record allows (``honest_bound``, columns "or res" and "or exp"): the oracle, started at
+the truth, counts a hit wherever its fit stays there, also where the likelihood is flat (a weak
+mode under a strong neighbour's skirt: stated sigmas of tens of mHz to kHz). Its hits are
+counted only where its own Fisher information resolves them: "or res", a hit with a stated
+frequency sigma <= 5.1 mHz (0.01 Hz at 1.96 sigma: the goal's 95 %), and "or exp", the share an
+efficient estimator is expected to place within 0.01 Hz, the mean over the modes of
+P(|e| <= 0.01 Hz) with e ~ N(0, the oracle's sigma) (0 where it has no fit). The sigma tells the
+truth where it is small (the rms of the oracle's error over it is printed: 1.0-1.6). The
+identifier's found share is held against "or exp"; the missed list marks the resolved modes.
+
+The CPU of one
 identification of the appliance's window (300 s at the ODR, one thread), and a
 cross-check of the SSI poles against koma's ``covssi`` (Kvale et al., koma-python)
 when it imports (never a runtime dependency): ``--koma-path`` where it is installed.
@@ -211,9 +223,10 @@ def honest_bound(rows):
     exp = float(np.mean([oracle_expected(r) for r in rows]))
     fit = [r for r in rows if r[8] is not None and r[8].freq_std_hz < 2 * TOL_HZ]
     z = np.array([(r[8].freq_hz - r[0]) / r[8].freq_std_hz for r in fit])
+    hits = np.mean([r[8] is not None and abs(r[8].freq_hz - r[0]) <= TOL_HZ for r in rows])
     print(f"  what the record allows: the oracle's hits with a stated sigma <= {RESOLVED_SIGMA_HZ * 1e3:.1f} mHz "
           f"(resolved) {len(res)} of {len(rows)} ({len(res) / len(rows):.2f}); its expected share within "
-          f"{TOL_HZ:g} Hz {exp:.2f} (all its hits {np.mean([r[8] is not None and abs(r[8].freq_hz - r[0]) <= TOL_HZ for r in rows]):.2f}); "
+          f"{TOL_HZ:g} Hz {exp:.2f} (all its hits {hits:.2f}); "
           f"of the resolved modes found new {np.mean([r[2] is not None for r in res]) if res else np.nan:.2f}, "
           f"on truth {np.mean([r[5] for r in res]) if res else np.nan:.2f}; the oracle's error over its sigma "
           f"(sigma < {2 * TOL_HZ:g} Hz, {len(z)} fits): rms {np.sqrt(np.mean(z ** 2)) if len(z) else np.nan:.2f}")

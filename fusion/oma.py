@@ -69,7 +69,21 @@ What an OMA engineer does by hand, made automatic:
    A pole group stable at fewer orders than ``min_stable_frac`` asks (but at least
    ``min_weak_count``) is weighed by this test alone, never by the floor: SSI's few seconds of
    lags do not hold a weak mode beside a strong one still at every order (1.87 Hz at 0.4 mm
-   beside 1.72 Hz at 1 mm: 7 of 30 orders on one Gaussian record in twenty).
+   beside 1.72 Hz at 1 mm: 7 of 30 orders on one Gaussian record in twenty). So is a group
+   stable in frequency alone (``weak_freq_only``) on a peak no stable group sits on: a weak
+   mode's damping wanders between orders before its frequency does (the same 1.87 Hz at 1.874,
+   1.880, 1.884, 1.882 Hz over four orders, its damping 0.54-0.64 %, never within 5 %).
+7. One resonance, one mode: two kept modes fitted within ``split_widths`` half-power widths
+   of each other are held to the likelihood test, each against the fit with the others and
+   without it, and the weaker one under ``split_evidence`` is dropped and the rest fitted
+   again. SSI splits one resonance into two or three pole groups at high orders, and where two
+   pass the floor, their joint fit shares the peak and puts both off it, or one beside it.
+   (Both passed the floor, so the bar is lower than step 6's: on the tuning decks a split
+   resonance's second mode added at most 24, two true modes 0.18 Hz apart 48.)
+8. A fit is made in a band of +-6 half-power widths of its *start*; a mode whose fitted
+   damping is ``refit_widened`` times SSI's or more was fitted in a band too narrow for it (its
+   skirts in the floor's power law, its centre where that floor put it), and is fitted again
+   from its fit.
 
 Free decays and forced bursts have correlations made of the same decaying
 cosines, so the same steps serve them. Pure numpy/scipy: no I/O.
@@ -125,6 +139,19 @@ class OmaSettings:
     # by that test alone (step 6), never by the floor: a weak mode beside a strong one whose
     # poles SSI's short lags do not hold still at every order (0: none)
     min_weak_count: int = 3
+    # and so is a group stable in frequency alone (its damping wandering between orders) on a peak
+    # no stable group sits on: a weak mode's damping moves between orders before its frequency
+    weak_freq_only: bool = True
+    # two kept modes fitted within this many half-power half-widths (the sum of both) of each
+    # other are one resonance unless each adds split_evidence to the fit (step 7; 0: no test)
+    split_widths: float = 2.0
+    # less than min_evidence: both passed the floor already. On tuning decks 100-159 (600 s) one
+    # resonance split in two gave at most 24; two true modes 0.18 Hz apart (deck 129's 9.49 and
+    # 9.68 Hz at 1800 s) 48
+    split_evidence: float = 30.0
+    # a mode whose fitted damping is this many times its start's is fitted again from its fit
+    # (step 8; 0: never)
+    refit_widened: float = 1.5
 
     def __post_init__(self):
         if not (0 < self.fmin_hz < self.fmax_hz):
@@ -170,9 +197,10 @@ def check_spectrum(x_dec: np.ndarray, fs_hz: float, st: OmaSettings):
     return welch_spectrum(x_dec, fs_hz, st.window_s)
 
 
-def _clusters(p: Poles, gap_rel: float) -> list[np.ndarray]:
-    """Indices of stable poles grouped by frequency (a gap of more than ``gap_rel`` splits)."""
-    idx = np.flatnonzero(p.stable)
+def _clusters(p: Poles, gap_rel: float, stable: np.ndarray | None = None) -> list[np.ndarray]:
+    """Indices of stable poles (``stable``: which count; ``p.stable`` by default) grouped by
+    frequency (a gap of more than ``gap_rel`` splits)."""
+    idx = np.flatnonzero(p.stable if stable is None else stable)
     if not len(idx):
         return []
     idx = idx[np.argsort(p.freq_hz[idx])]
@@ -221,15 +249,16 @@ class _Candidate:
 
 
 def _candidates(p: Poles, sp: Spectrum, ratio: np.ndarray, band: np.ndarray, fmax: float,
-                st: OmaSettings, min_count: int) -> list[_Candidate]:
+                st: OmaSettings, min_count: int, stable: np.ndarray | None = None) -> list[_Candidate]:
     """Stable pole groups seen at ``min_count`` orders or more, each on a lightly damped peak of
     its own in the band: the candidates ``_judge`` then holds against the floor. At most one per
-    peak (the group seen at most orders), the ``2 max_modes`` seen at most orders."""
+    peak (the group seen at most orders), the ``2 max_modes`` seen at most orders. ``stable``:
+    which poles count (``_clusters``)."""
     f, psd = sp.freq_hz, sp.psd
     df = f[1] - f[0]
     pre = 10 ** (st.candidate_snr_db / 10)
     by_peak: dict[int, _Candidate] = {}
-    for grp in _clusters(p, st.freq_tol):
+    for grp in _clusters(p, st.freq_tol, stable):
         if len(grp) < min_count:
             continue
         fm, zm = _robust(p.freq_hz[grp]), _robust(p.damping[grp])
@@ -298,6 +327,76 @@ def _judge(sp: Spectrum, raw_floor: np.ndarray, cands: list[_Candidate], thr: fl
     return kept, floors
 
 
+# a group stable in frequency alone is a weak mode's only with a damping no steady line has: at
+# the ~0.05 % of the lines SSI puts on noise, its evidence fit (a band of a few bins, often run to
+# max_damping) costs as much as the rest of a window's identification and never finds a mode
+WEAK_MIN_DAMPING = 2e-3
+
+
+def _start(c: _Candidate, fit) -> tuple[float, float]:
+    """A kept mode's (frequency, damping): its fit's, SSI's where it has none."""
+    return (c.freq_hz, c.damping) if fit is None else (fit.freq_hz, fit.damping_ratio)
+
+
+def _one_per_resonance(y: np.ndarray, fs: float, cands: list[_Candidate], kept: list[int], fits: list,
+                       st: OmaSettings) -> tuple[list[int], list]:
+    """Of two kept modes fitted within ``split_widths`` half-power half-widths (the sum of
+    both) of each other, the one the model needs least is dropped where it adds less than
+    ``split_evidence`` (step 7): twice the log-likelihood ratio of the fit with it against the
+    fit without it, its neighbours in both (``mode_evidence``). The rest are fitted again and
+    the test repeated.
+
+    At high orders SSI splits one resonance of a Gaussian record into two or three pole groups
+    (the periodogram's scatter on the peak is a shape its model follows), and where two of them
+    pass the floor, their joint fit shares the one peak: both land off the resonance, or one is
+    a false mode beside it (drawn deck 141 at 600 s: 11.970 Hz as 11.955 and 11.982 Hz, 7 more
+    in log-likelihood than one mode; decks 1-20 at 1800 s: 11.445 Hz as 11.425 and 11.580 Hz,
+    one mode alone at 11.446 Hz). Two true modes that close each keep their evidence: each
+    explains a part of the band the other's SDOF shape cannot."""
+    while True:
+        fz = [_start(cands[j], ft) for j, ft in zip(kept, fits)]
+        close = set()
+        for a in range(len(kept)):
+            for b in range(a + 1, len(kept)):
+                (fa, za), (fb, zb) = fz[a], fz[b]
+                if abs(fa - fb) < st.split_widths * (max(za, 0.0) * fa + max(zb, 0.0) * fb):
+                    close.update((a, b))
+        if not close:
+            return kept, fits
+        ev = {}
+        for a in close:
+            others = [fz[b] for b in range(len(kept)) if b != a]
+            _, ev[a] = mode_evidence(y, fs, fz[a][0], fz[a][1], max_damping=st.max_damping,
+                                     fmin_hz=st.fmin_hz, others=others)
+        worst = min(close, key=lambda a: ev[a] if np.isfinite(ev[a]) else -np.inf)
+        if ev[worst] >= st.split_evidence:
+            return kept, fits
+        kept = kept[:worst] + kept[worst + 1:]
+        fits = refine_modes(y, fs, [cands[j].freq_hz for j in kept], [cands[j].damping for j in kept],
+                            max_damping=st.max_damping, fmin_hz=st.fmin_hz)
+
+
+def _refit_widened(y: np.ndarray, fs: float, cands: list[_Candidate], kept: list[int], fits: list,
+                   st: OmaSettings) -> list:
+    """The modes whose fitted damping is ``refit_widened`` times their start's or more fitted again
+    from their fit (step 8): the fit's band is +-6 half-power widths of its *start*
+    (``fusion.sdof_fit.BAND_HALF_WIDTHS``), and from SSI's damping a third of the true one the
+    band holds two of the mode's own half-widths, its skirts go to the floor's power law, and
+    the centre goes where that floor puts it (drawn deck 19 at 1800 s: 11.170 Hz at 1.4 %,
+    started at SSI's 0.44 %, fitted at 11.182 Hz, 1.2 %; from there 11.174 Hz, 1.39 %). The
+    others keep their starts; a refit that finds no resonance or none at all keeps the fit."""
+    z_lo = 2e-3  # refine_modes' floor under a start's damping
+    wide = [ft is not None and not ft.broad and ft.damping_ratio >= st.refit_widened * max(cands[j].damping, z_lo)
+            for j, ft in zip(kept, fits)]
+    if not any(wide):
+        return fits
+    starts = [_start(cands[j], ft) if w else (cands[j].freq_hz, cands[j].damping)
+              for j, ft, w in zip(kept, fits, wide)]
+    again = refine_modes(y, fs, [s[0] for s in starts], [s[1] for s in starts],
+                         max_damping=st.max_damping, fmin_hz=st.fmin_hz)
+    return [g if (w and g is not None and not g.broad) else ft for ft, g, w in zip(fits, again, wide)]
+
+
 def identify_modes(x: np.ndarray, fs_hz: float, st: OmaSettings) -> list[Mode]:
     """Modes of one channel with damping and uncertainties, sorted by frequency (see module docstring)."""
     return identify_modes_and_spectrum(x, fs_hz, st)[0]
@@ -340,6 +439,11 @@ def identify_modes_and_spectrum(x: np.ndarray, fs_hz: float, st: OmaSettings) ->
     cands = [c for c in every if c.count >= min_count]
     kept, floors = _judge(sp, floor, cands, thr, st)
     cands += [c for c in every if c.count < min_count]
+    # and the groups stable in frequency alone, on peaks no group above sits on: step 6's too
+    if st.min_weak_count and st.weak_freq_only:
+        seen = {c.peak for c in every}
+        cands += [c for c in _candidates(poles, sp, ratio, band, fmax, st, st.min_weak_count, poles.freq_stable)
+                  if c.peak not in seen and c.damping >= WEAK_MIN_DAMPING]
     fits = (refine_modes(y, fs, [cands[j].freq_hz for j in kept], [cands[j].damping for j in kept],
                          max_damping=st.max_damping, fmin_hz=st.fmin_hz)
             if st.refine else [None] * len(kept))
@@ -373,6 +477,10 @@ def identify_modes_and_spectrum(x: np.ndarray, fs_hz: float, st: OmaSettings) ->
             kept = kept + new
             fits = refine_modes(y, fs, [cands[j].freq_hz for j in kept], [cands[j].damping for j in kept],
                                 max_damping=st.max_damping, fmin_hz=st.fmin_hz)
+    if st.refine and kept and st.split_widths > 0:
+        kept, fits = _one_per_resonance(y, fs, cands, kept, fits, st)
+    if st.refine and kept and st.refit_widened > 0:
+        fits = _refit_widened(y, fs, cands, kept, fits, st)
     fit_of = dict(zip(kept, fits))
     # each block's model at the highest order only: the modes are known by now, a block
     # need only say where it puts each of them (one SVD and one eigenproblem per block);

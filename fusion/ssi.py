@@ -47,6 +47,9 @@ class Poles:
     damping: np.ndarray  # damping ratio (fraction of critical)
     stable: np.ndarray  # bool: matched by a pole of the previous order (see module docstring)
     orders: tuple[int, ...]  # the orders tried
+    # bool: matched in frequency alone (``freq_tol``), whatever its damping did: a weak mode's
+    # damping wanders between orders before its frequency does
+    freq_stable: np.ndarray
 
 
 def correlations(y: np.ndarray, n_lags: int) -> np.ndarray:
@@ -119,23 +122,27 @@ def ssi_cov(y: np.ndarray, fs_hz: float, *, block_rows: int, orders: range | tup
     nmax = max(orders)
     q, r_up = np.linalg.qr(u[:-1, :nmax])
     q_t_u2 = q.T @ u[1:, :nmax]
-    out_o, out_f, out_z, out_st = [], [], [], []
+    out_o, out_f, out_z, out_st, out_fst = [], [], [], [], []
     prev_f = prev_z = np.empty(0)
     for n in orders:
         f, z = _poles_of_order(q_t_u2, r_up, n, fs_hz)
         keep = (z > min_damping) & (z < max_damping)
         f, z = f[keep], z[keep]
         stable = np.zeros(len(f), bool)
+        f_stable = np.zeros(len(f), bool)
         if len(prev_f) and len(f):
             # each pole against its nearest in frequency of the order below
             df = np.abs(prev_f[None, :] - f[:, None]) / f[:, None]
             j = np.argmin(df, axis=1)
             k = np.arange(len(f))
-            stable = (df[k, j] < freq_tol) & (np.abs(prev_z[j] - z) < damping_tol * np.maximum(z, 0.01))
+            f_stable = df[k, j] < freq_tol
+            stable = f_stable & (np.abs(prev_z[j] - z) < damping_tol * np.maximum(z, 0.01))
         out_o.append(np.full(len(f), n))
         out_f.append(f)
         out_z.append(z)
         out_st.append(stable)
+        out_fst.append(f_stable)
         prev_f, prev_z = f, z
     cat = lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.empty(0, dt)  # noqa: E731
-    return Poles(cat(out_o, int), cat(out_f, float), cat(out_z, float), cat(out_st, bool), orders)
+    return Poles(cat(out_o, int), cat(out_f, float), cat(out_z, float), cat(out_st, bool), orders,
+                 cat(out_fst, bool))

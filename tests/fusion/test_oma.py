@@ -1,4 +1,6 @@
 """The OMA identifier: SSI-cov on closed forms, free decays, ambient decks and noise."""
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -78,6 +80,22 @@ def test_ssi_gives_the_exact_poles_of_noise_free_decaying_cosines():
     assert sorted(p.freq_hz[at4]) == pytest.approx([1.3, 4.1], rel=1e-6)
     assert p.damping[at4][np.argsort(p.freq_hz[at4])] == pytest.approx([0.02, 0.01], rel=1e-5)
     assert p.stable[p.order == 6].sum() >= 2  # the two modes persist at the next order
+
+
+def test_stability_in_frequency_alone_ignores_the_damping_criterion():
+    # a weak mode's damping wanders between orders before its frequency does: the poles matched in
+    # frequency are the same whatever the damping criterion, and hold every fully stable pole
+    rng = np.random.default_rng(2)
+    t = np.arange(0, 300, 1 / FS)
+    x = AmbientDeck.draw((AmbientMode(1.72, 0.010, 1.0e-3), AmbientMode(1.87, 0.012, 0.4e-3)),
+                         seed=3, duration_s=300.0).height_m(t) + 2e-5 * rng.standard_normal(len(t))
+    y, fs = prepare(x, FS, BAND)
+    kw = dict(block_rows=120, orders=range(2, 41, 2))
+    p = ssi_cov(y, fs, **kw)
+    none = ssi_cov(y, fs, damping_tol=0.0, **kw)
+    assert not none.stable.any()
+    assert np.array_equal(none.freq_stable, p.freq_stable)
+    assert np.all(p.freq_stable[p.stable]) and p.freq_stable.sum() > p.stable.sum()
 
 
 def test_free_decays_give_back_their_damping_within_the_stated_uncertainty():
@@ -316,3 +334,40 @@ def test_a_weak_isolated_mode_is_kept_on_a_likelihood_ratio_of_50():
     # its fit's ratio (~80) is under the 100 the identifier asked on the twin of summed cosines,
     # over the 50 it asks on the Gaussian twin
     assert_kept_and_lost_with(109, 0, min_evidence=100.0)
+
+
+def test_a_fit_wider_than_its_start_is_fitted_again_in_its_own_band():
+    # drawn deck 116 (a tuning deck), 1800 s of its motion: 10.622 Hz at 1.93 %, started at SSI's
+    # 10.628 Hz, 0.79 %; in a band of +-6 of those half-widths (2.5 of its own) the fit came to
+    # 1.87 % at 10.610 Hz, 11 mHz off; fitted again from its fit (step 8), in its own band:
+    # 10.618 Hz, 1.94 %
+    modes, x = drawn_deck(116, duration_s=1800.0)
+    miss, found = miss_hz(x, modes[3].freq_hz)
+    assert miss < 0.006, found
+    miss, found = miss_hz(x, modes[3].freq_hz, dataclasses.replace(BAND, refit_widened=0.0))
+    assert miss > 0.01, found
+
+
+def test_one_resonance_split_between_two_kept_modes_is_one_mode():
+    # drawn deck 128 (a tuning deck): 5.324 Hz at 1.8 % and 5.656 Hz at 1.0 %. Three pole groups
+    # there pass the floor, and their joint fit shares 5.656 Hz's peak between two (5.585 and
+    # 5.674 Hz) and pulls 5.324 Hz to 5.352 Hz; the weaker of the pair adds less than
+    # split_evidence to the fit and is dropped (step 7): every mode within 0.01 Hz, nothing else
+    modes, x = drawn_deck(128)
+    for st, every in ((BAND, True), (dataclasses.replace(BAND, split_widths=0.0), False)):
+        found = [m.freq_hz for m in identify_modes(x, FS, st)]
+        hit = [min(abs(g - m.freq_hz) for g in found) < 0.01 for m in modes]
+        assert all(hit) is every, (st.split_widths, found)
+        assert (len(found) == len(modes)) is every, (st.split_widths, found)
+
+
+def test_two_true_modes_closer_than_two_half_widths_are_both_kept():
+    # drawn deck 129 (a tuning deck), 1800 s of its motion: 9.493 Hz at 0.79 % and 9.677 Hz at
+    # 0.57 %, 0.18 Hz apart (1.4 of their summed half-power widths): 9.68 Hz adds 48 to the fit
+    # with the other, under step 6's bar and over step 7's, and both stay
+    modes, x = drawn_deck(129, duration_s=1800.0)
+    found = [m.freq_hz for m in identify_modes(x, FS, BAND)]
+    assert min(abs(g - modes[2].freq_hz) for g in found) < 0.01, found
+    assert min(abs(g - modes[3].freq_hz) for g in found) < 0.02, found
+    found = [m.freq_hz for m in identify_modes(x, FS, dataclasses.replace(BAND, split_evidence=50.0))]
+    assert min(abs(g - modes[3].freq_hz) for g in found) > 0.05, found
