@@ -23,6 +23,10 @@ decided by the corner cases:
   bus requires; the TCP server answers any unit id (the spec's advice for
   a device addressed by its IP address);
 - several requests in one TCP segment (pipelining) are all answered, in order;
+  a connection has at most :data:`MAX_PENDING_PER_CONNECTION` requests waiting for their
+  answer, and while it has (or while its answers are not being read) its further bytes are
+  not read: TCP holds a client back that pipelines without reading, so it cannot fill the
+  box's memory nor queue itself ahead of the other clients;
 - answers are rate-limited over all connections (``max_requests_per_s``), so
   a client polling flat out cannot starve the appliance's other threads.
 
@@ -492,6 +496,9 @@ class _RtuServer(ModbusSerialServer):
 
 
 _TCP_RECV_BUFFER_BYTES = 256 * 1024 + 260  # asyncio's largest recv() + one Modbus/TCP ADU
+#: Requests of one connection taken in and not yet answered, at most (Modbus/TCP leaves the
+#: number of outstanding transactions to the device; a SCADA master pipelines a few).
+MAX_PENDING_PER_CONNECTION = 16
 
 
 class _Handler(ServerRequestHandler):
@@ -509,6 +516,56 @@ class _Handler(ServerRequestHandler):
             # callback_data consumes every complete frame, so the buffer holds
             # at most one read (asyncio recv()s up to 256 KiB) and a partial ADU.
             self.max_buffer_size = _TCP_RECV_BUFFER_BYTES
+        self._pending: set[asyncio.Task] = set()  # this connection's requests not yet answered
+        self._reads: set[asyncio.Task] = set()  # those of them that change nothing
+        self._write_paused = False  # the transport's buffer is full: the client is not reading
+        self._reading_paused = False
+
+    # -- back-pressure: a connection gets no further than a few requests ahead of its answers
+
+    def _busy(self) -> bool:
+        return len(self._pending) >= MAX_PENDING_PER_CONNECTION or self._write_paused
+
+    def _schedule(self, coro, read: bool = True) -> None:
+        task = self.loop.create_task(coro)
+        self._pending.add(task)
+        if read:
+            self._reads.add(task)
+        task.add_done_callback(self._answered)
+
+    def _answered(self, task: asyncio.Task) -> None:
+        self._pending.discard(task)
+        self._reads.discard(task)
+        self._resume_if_free()
+
+    def _hold(self) -> None:
+        if not self._reading_paused and self.transport is not None and not self.serial:
+            self._reading_paused = True
+            self.transport.pause_reading()
+
+    def _resume_if_free(self) -> None:
+        if not self._reading_paused or self._busy() or self.transport is None:
+            return
+        self._reading_paused = False
+        self.transport.resume_reading()
+        if self.recv_buffer:  # the requests read before the pause, not yet taken in
+            used = self.callback_data(self.recv_buffer, None)
+            self.recv_buffer = self.recv_buffer[used:]
+
+    def pause_writing(self) -> None:  # asyncio: the transport's write buffer is over its high-water mark
+        self._write_paused = True
+        self._hold()
+
+    def resume_writing(self) -> None:
+        self._write_paused = False
+        self._resume_if_free()
+
+    def connection_lost(self, exc) -> None:
+        # the answers to reads a closed connection waits for would only take other clients'
+        # turns (a write it sent is still applied)
+        for task in list(self._reads):
+            task.cancel()
+        super().connection_lost(exc)
 
     def connection_made(self, transport) -> None:
         if not self.serial:
@@ -541,7 +598,7 @@ class _Handler(ServerRequestHandler):
             frame = struct.pack(">HHHB", tid, 0, len(body) + 1, unit) + body
         # A task like the requests already scheduled, so that pipelined
         # requests are answered in the order they came (and rate-limited alike).
-        self.loop.create_task(self._send_exception(frame))
+        self._schedule(self._send_exception(frame))
 
     async def _send_exception(self, frame: bytes) -> None:
         if wait_s := self.export._limit.reserve():
@@ -557,6 +614,9 @@ class _Handler(ServerRequestHandler):
         # rest until more bytes arrive).
         used = 0
         while used < len(data) and self.transport is not None:
+            if self._busy():  # the rest stays in the buffer until answers go out
+                self._hold()
+                break
             n = self._tcp_frame(data[used:], addr)
             if n == 0:
                 break
@@ -570,7 +630,7 @@ class _Handler(ServerRequestHandler):
         if pdu is not None:
             # The request travels with its task instead of through
             # ``self.last_pdu``, which the next frame would overwrite.
-            self.loop.create_task(self._serve(pdu, addr))
+            self._schedule(self._serve(pdu, addr), read=pdu.function_code not in WRITE_FUNCTIONS)
         return n
 
     def handle_later(self) -> None:

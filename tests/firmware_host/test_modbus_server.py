@@ -591,3 +591,34 @@ def test_the_datum_is_read_and_written_in_its_holding_register(make_export, tmp_
     with tcp_client(ro) as c:  # writes disabled: the datum cannot be changed over Modbus
         r = c.write_registers(p.address, f32(50.0), device_id=1)
         assert r.isError() and r.exception_code == 1 and datum.current() == d
+
+
+def test_a_client_that_pipelines_without_reading_neither_starves_others_nor_fills_memory(make_export):
+    """One client writing read requests flat out and never reading its answers: the server reads
+    no further than a few requests ahead of its answers (TCP pushes back on the client), so
+    another client is still answered at once and nothing piles up; the flooding client is
+    still answered, in order, when it reads."""
+    ex = make_export()
+    flood = raw_connect(ex)
+    flood.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    flood.setblocking(False)
+    frames = b"".join(mbap(tid, struct.pack(">BHH", 4, 0, INPUT_REGISTER_COUNT)) for tid in range(1, 10_001))
+    sent, t_end = 0, time.monotonic() + 1.5
+    while time.monotonic() < t_end:
+        try:
+            sent += flood.send(frames)
+        except BlockingIOError:
+            time.sleep(0.01)
+    assert sent > 20_000  # more requests sent than the server may hold
+    waiting = [t for t in asyncio.all_tasks(ex._loop) if "_serve" in repr(t) or "_send_exception" in repr(t)]
+    assert len(waiting) <= 64, f"{len(waiting)} requests of one client held by the server"
+    with raw_connect(ex) as other:
+        t0 = time.monotonic()
+        read_ok(other)
+        assert time.monotonic() - t0 < 0.5
+    flood.setblocking(True)
+    flood.settimeout(2.0)
+    for tid in (1, 2, 3):  # what it sent first is answered first
+        rtid, _pid, length, _unit = struct.unpack(">HHHB", recv_exact(flood, 7))
+        assert rtid == tid and recv_exact(flood, length - 1)[0] == 4
+    flood.close()
