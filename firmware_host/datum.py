@@ -44,6 +44,9 @@ from .errors import ConfigError
 DATUM_SOURCES: tuple[str, ...] = ("config", "command", "modbus", "learned", "mqtt")
 #: Ellipsoidal heights a deck can have (the Dead Sea shore to high passes), m.
 HEIGHT_MIN_M, HEIGHT_MAX_M = -500.0, 9000.0
+#: The latest time a datum can be set at: UTC Unix ns in an int64 (the recordings' and
+#: the Modbus map's type), 2262-04-11.
+SET_UTC_NS_MAX = 2**63 - 1
 #: Heights averaged into a datum that spread more than this (std) are not a deck at
 #: rest: a deck deflects centimetres to decimetres, a stand-alone fix metres.
 MAX_SPREAD_M = 0.5
@@ -84,14 +87,19 @@ class Datum:
         if self.source not in DATUM_SOURCES:
             raise DatumError(f"datum source {self.source!r} is not one of {', '.join(DATUM_SOURCES)}")
         if isinstance(self.set_utc_ns, bool) or not isinstance(self.set_utc_ns, (int, np.integer)) \
-                or self.set_utc_ns < 0:
-            raise DatumError(f"datum set_utc_ns must be a non-negative integer, got {self.set_utc_ns!r}")
+                or not 0 <= self.set_utc_ns <= SET_UTC_NS_MAX:
+            raise DatumError(f"datum set_utc_ns must be an integer in 0..{SET_UTC_NS_MAX} (UTC ns), "
+                             f"got {self.set_utc_ns!r}")
         object.__setattr__(self, "set_utc_ns", int(self.set_utc_ns))
         if self.sigma_m is not None:
-            s = float(self.sigma_m)
+            # a number, not a text or a truth value that float() would take
+            ok = not isinstance(self.sigma_m, bool) and isinstance(self.sigma_m, (int, float, np.integer, np.floating))
+            s = float(self.sigma_m) if ok else math.nan
             if not math.isfinite(s) or s < 0:
                 raise DatumError(f"datum sigma_m must be a finite number >= 0 or absent, got {self.sigma_m!r}")
             object.__setattr__(self, "sigma_m", s)
+        if not isinstance(self.note, str):
+            raise DatumError(f"datum note must be a text, got {self.note!r}")
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -166,7 +174,7 @@ class DatumStore:
             return self.initial
         try:
             data = json.loads(self.path.read_text(encoding="utf-8"))
-        except (OSError, ValueError) as exc:
+        except (OSError, ValueError, RecursionError) as exc:  # (JSON nested too deep: RecursionError)
             raise DatumError(f"{self.path}: cannot read the datum: {exc}") from exc
         datum = Datum.from_dict(data, where=str(self.path))
         self._stat = stat

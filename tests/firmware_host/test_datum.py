@@ -154,3 +154,32 @@ def test_a_cleared_learned_datum_is_learned_anew_from_later_data():
     ln.restart()
     assert ln.push(*_fused(5, 6, 100.5), utc_ns=1) is None  # one second of the new window
     assert ln.push(*_fused(6, 8, 100.5), utc_ns=1).height_m == pytest.approx(100.5, abs=1e-3)
+
+
+@pytest.mark.parametrize("fields, match", [
+    ({"sigma_m": "abc"}, "sigma_m"), ({"sigma_m": [1]}, "sigma_m"), ({"sigma_m": True}, "sigma_m"),
+    ({"sigma_m": "0.1"}, "sigma_m"),
+    ({"set_utc_ns": 10**30}, "set_utc_ns"),        # past what a time can be (int64 ns: year 2262)
+    ({"set_utc_ns": True}, "set_utc_ns"),
+    ({"note": {"a": 1}}, "note"), ({"note": 5}, "note"),
+])
+def test_a_file_with_a_wrong_value_is_an_error_naming_it_and_a_running_box_keeps_its_datum(
+        tmp_path, fields, match):
+    from firmware_host.processor import Processor, ProcessorSettings
+
+    path = tmp_path / "datum.json"
+    store = DatumStore(path)
+    store.set(Datum(100.0, 1, "command"))
+    proc = Processor(ProcessorSettings(odr_hz=100.0), datum=store)
+    path.write_text(json.dumps({"height_m": 45.0, "set_utc_ns": 1, "source": "command", **fields}))
+    with pytest.raises(DatumError, match=rf"{path}: .*{match}"):
+        DatumStore(path)
+    proc.poll_datum()
+    assert proc.devices["datum"].state == "degraded" and store.current().height_m == 100.0
+
+
+def test_a_deeply_nested_file_is_an_error_naming_it(tmp_path):
+    path = tmp_path / "datum.json"
+    path.write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(DatumError, match=f"{path}: cannot read the datum"):
+        DatumStore(path)
