@@ -35,6 +35,11 @@ def default_tick_s(odr_hz: float, fifo_sets: int = 32, share: float = 0.5) -> fl
     return min(0.1, max(0.002, share * fifo_sets / odr_hz))
 
 
+def box_tick_s(cfg, realtime: bool) -> float:
+    """The acquisition period of a box of configuration ``cfg``, s (:func:`default_tick_s` at its rate)."""
+    return default_tick_s(float(cfg["accel.odr_hz"]), share=0.25 if realtime else 0.5)
+
+
 @dataclass
 class Box:
     """One appliance: its backend, devices, processor, recorder and exports."""
@@ -63,7 +68,7 @@ class Box:
             self.mqtt.start()
 
     def tick_s(self, realtime: bool) -> float:
-        return default_tick_s(float(self.cfg["accel.odr_hz"]), share=0.25 if realtime else 0.5)
+        return box_tick_s(self.cfg, realtime)
 
     def run(self, stop: threading.Event, duration_s: float | None, *, tick_s: float | None = None,
             progress=None) -> None:

@@ -87,6 +87,18 @@ def positive_int(value: str) -> int:
     return _number(value, int, "a whole number >= 1", lambda x: x >= 1)
 
 
+def float_in(lo: float, hi: float, unit: str = "") -> Callable[[str], float]:
+    """A number in ``lo..hi`` (``unit`` for the message), for an option with no configuration key."""
+    allowed = f"a number in {lo:g}..{hi:g}{' ' + unit if unit else ''}"
+
+    def check(value: str) -> float:
+        return _number(value, float, allowed, lambda x: lo <= x <= hi)
+
+    check.kind = "float_in"  # type: ignore[attr-defined]
+    check.lo, check.hi = lo, hi  # type: ignore[attr-defined]
+    return check
+
+
 @_kind("port")
 def tcp_port(value: str) -> int:
     return _number(value, int, "a TCP port 0-65535 (0: any free port)", lambda x: 0 <= x <= 65535)

@@ -18,9 +18,10 @@ from pathlib import Path
 from .. import __version__
 from . import command
 from ..backends import SimBackend, file_prefix
-from ..compose import build_box
+from ..compose import box_tick_s, build_box
 from ..config import default, load
 from ..datum import datum_health
+from ..errors import ConfigError
 from ..modbus_server import LOCAL_BIND, LOCAL_PORT
 from ..processor import Processor
 from ..recorder import check_can_record
@@ -62,7 +63,8 @@ def add_parser(sub) -> None:
     p.add_argument("--mqtt", type=kinds.mqtt_url, metavar="URL", default=None,
                    help="publish telemetry to this broker (mqtts://HOST[:PORT]; mqtt:// needs mqtt.allow_plain in "
                         "--config); the outbox goes in the recording folder unless --config sets mqtt.outbox_file")
-    p.add_argument("--tick-ms", type=kinds.positive_float, default=None, help="acquisition period (default from the rate)")
+    p.add_argument("--tick-ms", type=kinds.float_in(1.0, 60_000.0, "ms"), default=None,
+                   help="acquisition period, 1-60000 ms (default from the rate)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=main)
 
@@ -121,6 +123,12 @@ def main(args) -> int:
                      prefix=file_prefix(planned))
     cfg, backend, duration = build(args, planned)
     sc, rig = backend.sc, backend.rig
+    tick_s = (args.tick_ms / 1e3) if args.tick_ms else box_tick_s(cfg, args.realtime)
+    try:
+        check_duration(duration, tick_s, rig.world.t0_gps_ns, stepped=backend.stepped)
+    except ConfigError:
+        backend.close()
+        raise
     box = build_box(cfg, backend)
     # short files are a test's wish; a box's recorder.max_file_s is at least 10 s
     box.rec.max_file_ns = int(float(args.max_file_s) * 1e9)
@@ -132,7 +140,6 @@ def main(args) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    tick_s = (args.tick_ms / 1e3) if args.tick_ms else box.tick_s(args.realtime)
     if not args.quiet:
         ex = box.export
         print(f"midspan simulate: scenario {sc.name} ({sc.description}), {duration:g} s, seed {args.seed}, "
@@ -162,6 +169,22 @@ def main(args) -> int:
               f"({h.dropped} message(s) dropped)", file=sys.stderr)
         return 1
     return 0
+
+
+#: The last GPS time the world can reach: its clock is int64 nanoseconds (April 2262).
+_GPS_NS_MAX = 2**63 - 1
+
+
+def check_duration(duration_s: float, tick_s: float, t0_gps_ns: int, stepped: bool) -> None:
+    """``ConfigError`` when a run of ``duration_s`` would simulate nothing (a stepped run shorter
+    than one acquisition period makes no tick) or would run the world's clock past int64 ns."""
+    if stepped and duration_s < tick_s:
+        raise ConfigError(f"--duration {duration_s:g} s is shorter than one acquisition period "
+                          f"({tick_s * 1e3:g} ms, --tick-ms): nothing would be simulated")
+    longest_s = (_GPS_NS_MAX - t0_gps_ns) / 1e9
+    if duration_s > longest_s:
+        raise ConfigError(f"--duration {duration_s:g} s is longer than the world's clock can run from its "
+                          f"start (GPS time in int64 ns: at most {longest_s:.4g} s)")
 
 
 def _progress(duration):

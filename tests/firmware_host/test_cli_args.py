@@ -61,6 +61,7 @@ def bad_values(action, f) -> list[str]:
         + ([str(int(action.type.key.min) - 1)] if action.type.key.min is not None else [])
         + ([str(int(action.type.key.max) + 1)] if action.type.key.max is not None else [])
         + (["7"] if action.type.key.choices is not None else []),
+        "float_in": lambda: NUMBERS + [str(action.type.lo - 0.5), str(action.type.hi + 1)],
         "csv_file": [f["missing"], f["folder"], ""],
         "input_file": [f["missing"], f["folder"], f["empty"]],
         "device": [f["missing"], f["folder"], ""],

@@ -25,3 +25,19 @@ def test_fault_without_end_or_params():
 def test_bad_fault_specs_say_what(spec, words):
     with pytest.raises(ConfigError, match=words):
         parse_faults([spec])
+
+
+@pytest.mark.parametrize("words, says", [
+    (["--duration", "1e308"], "--duration 1e+308 s is longer than the world's clock can run"),
+    (["--duration", "0.01"], "--duration 0.01 s is shorter than one acquisition period (100 ms"),
+    (["--duration", "5", "--tick-ms", "9000"], "--duration 5 s is shorter than one acquisition period (9000 ms"),
+    (["--tick-ms", "1e-9"], "--tick-ms: '1e-9' is not allowed: a number in 1..60000 ms"),
+    (["--tick-ms", "1e9"], "--tick-ms: '1e9' is not allowed: a number in 1..60000 ms"),
+])
+def test_a_run_that_would_simulate_nothing_or_never_end_is_refused_in_one_line(tmp_path, capsys, words, says):
+    from firmware_host.cli import main
+
+    rc = main(["simulate", "--out", str(tmp_path / "rec"), "--no-web", "--no-modbus", "--quiet", *words])
+    err = capsys.readouterr().err
+    assert rc == 2 and len(err.strip().splitlines()) == 1 and says in err, err
+    assert not list((tmp_path / "rec").glob("*.mcap"))
