@@ -26,7 +26,7 @@ from drivers.sim.drdy_source import SimDrdySource
 from drivers.sim.i2c_adapters import ADAPTERS
 from drivers.sim.i2c_bus import SimI2CBus
 from drivers.sim.ntrip_caster import NtripCaster
-from drivers.sim.motion import Motion, Sine, SineSum, TabulatedMotion
+from drivers.sim.motion import TABLE_MIN_ROWS, Motion, Sine, SineSum, TabulatedMotion
 from drivers.sim.pps_source import SimPpsSource
 from drivers.sim.profiles import ADXL355 as ADXL355_PROFILE
 from drivers.sim.profiles import CROSSBOW_IMU400CC, AccelProfile
@@ -179,6 +179,9 @@ def load_motion(path: str) -> TabulatedMotion:
 
     t = read_table(path, ["time_s", "height_m"])
     rate = check_times(t)
+    rows = len(t.columns["time_s"])
+    if rows < TABLE_MIN_ROWS:  # (the spline's own refusal would be a traceback without the file)
+        raise InputError(path, None, f"{rows} rows: a motion table needs at least {TABLE_MIN_ROWS}")
     if rate < 50.0:
         raise InputError(path, None, f"motion rate {rate:.3g} Hz is too low (at least 50 Hz)")
     time_s = t.columns["time_s"] - t.columns["time_s"][0]

@@ -210,6 +210,10 @@ def accel_through_lowpass_mps2(motion: Motion, t_s: np.ndarray, corner_hz: float
     return f(t_s, corner_hz)
 
 
+#: The fewest rows a motion table is interpolated from.
+TABLE_MIN_ROWS = 4
+
+
 class TabulatedMotion:
     """Motion given as samples (``--motion MOTION.csv``), interpolated smoothly.
 
@@ -235,8 +239,8 @@ class TabulatedMotion:
 
         time_s = np.asarray(time_s, dtype=float)
         height_m = np.asarray(height_m, dtype=float)
-        if time_s.ndim != 1 or len(time_s) < 4 or len(time_s) != len(height_m):
-            raise ValueError("a tabulated motion needs at least 4 (time_s, height_m) rows")
+        if time_s.ndim != 1 or len(time_s) < TABLE_MIN_ROWS or len(time_s) != len(height_m):
+            raise ValueError(f"a tabulated motion needs at least {TABLE_MIN_ROWS} (time_s, height_m) rows")
         if np.any(np.diff(time_s) <= 0):
             raise ValueError("tabulated motion times must increase strictly")
         self.t0_s, self.t1_s = float(time_s[0]), float(time_s[-1])

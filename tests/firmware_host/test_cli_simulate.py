@@ -41,3 +41,16 @@ def test_a_run_that_would_simulate_nothing_or_never_end_is_refused_in_one_line(t
     err = capsys.readouterr().err
     assert rc == 2 and len(err.strip().splitlines()) == 1 and says in err, err
     assert not list((tmp_path / "rec").glob("*.mcap"))
+
+
+@pytest.mark.parametrize("rows", [2, 3])
+def test_a_motion_table_too_short_for_its_spline_names_the_file(tmp_path, capsys, rows):
+    from firmware_host.cli import main
+
+    table = tmp_path / "motion.csv"
+    table.write_text("time_s,height_m\n" + "".join(f"{k * 0.01:.2f},0.0\n" for k in range(rows)))
+    rc = main(["simulate", "--motion", str(table), "--duration", "1", "--out", str(tmp_path / "rec"),
+               "--no-web", "--no-modbus", "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and len(err.strip().splitlines()) == 1, err
+    assert f"{table}: {rows} rows" in err and "at least 4" in err
