@@ -104,7 +104,8 @@ class SeriesRing:
         """(seq now, GPS times, values[n, column]) of the points after ``seq`` still held."""
         with self._lock:
             end = self._seq
-            start = max(int(seq), end - self.capacity, 0)
+            # (a seq past the current one, as a client of an earlier run may hold: nothing new)
+            start = min(max(int(seq), end - self.capacity, 0), end)
             pos = np.arange(start, end) % self.capacity
             return end, self._t[pos], self._v[pos]
 

@@ -158,3 +158,13 @@ def test_no_page_when_the_configuration_says_so(tmp_path):
         assert box.web is None and box.proc.feed is None and box.start_web() is False
     finally:
         box.close()
+
+
+def test_a_since_past_any_seq_is_an_empty_answer_not_a_server_error(server):
+    seq = json.loads(get(server.url + "api/series")[2])["seq"]
+    for since in (seq + 5, 10**30):
+        code, _, body = get(server.url + f"api/series?since={since}")
+        assert code == 200, (since, body[:200])
+        answer = json.loads(body)
+        assert answer["seq"] == seq and answer["t_gps_ns"] == []
+
