@@ -44,6 +44,23 @@ DISK_EVERY_S = 1.0  # free disk and file sizes are looked up at most this often
 RECENT_FILES = 8  # finished recordings listed on the page (newest)
 
 
+class _ServerLog(logging.LoggerAdapter):
+    """aiohttp's server log with a request the client got wrong (a header past aiohttp's 8190
+    bytes, a bad Content-Length, not HTTP) in one line: aiohttp logs each with its traceback,
+    and a hostile client must not write twenty lines into the journal per request. The
+    client has its 400; anything else keeps its traceback."""
+
+    def exception(self, msg, *args, exc_info=True, **kwargs) -> None:  # type: ignore[override]
+        from aiohttp.http_exceptions import HttpProcessingError
+
+        if isinstance(exc_info, HttpProcessingError):
+            first = str(exc_info.message).strip().splitlines()[0][:200] if exc_info.message else ""
+            what = msg.replace("Error handling request", "bad request") % args
+            self.logger.info("%s: %d %s", what, exc_info.code, first)
+            return
+        self.logger.exception(msg, *args, exc_info=exc_info, **kwargs)
+
+
 def snapshot_dict(snap) -> dict:
     """A :class:`LiveSnapshot` as JSON-ready values: enums by name, alarms as ``/health`` has them.
 
@@ -125,7 +142,8 @@ class StatusServer:
 
         async def main() -> None:
             self._stopping = asyncio.Event()
-            runner = web.AppRunner(self._app(web), access_log=None, handle_signals=False)
+            runner = web.AppRunner(self._app(web), access_log=None, handle_signals=False,
+                                   logger=_ServerLog(logging.getLogger("aiohttp.server"), {}))
             await runner.setup()
             try:
                 site = web.TCPSite(runner, self.host, self.port, reuse_address=True)

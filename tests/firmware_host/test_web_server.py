@@ -168,3 +168,18 @@ def test_a_since_past_any_seq_is_an_empty_answer_not_a_server_error(server):
         answer = json.loads(body)
         assert answer["seq"] == seq and answer["t_gps_ns"] == []
 
+
+def test_a_malformed_request_is_refused_without_a_traceback_in_the_log(server, caplog):
+    host, port = server.address
+    with caplog.at_level(logging.DEBUG, logger="aiohttp"):
+        for head in (b"GET /api/status HTTP/1.1\r\nHost: x\r\nX-Big: " + b"a" * 100_000 + b"\r\n\r\n",
+                     b"GET /api/status HTTP/1.1\r\nHost: x\r\nContent-Length: -5\r\n\r\n",
+                     b"GET / HTTP/1.1\r\nHost: x\r\nTransfer-Encoding: chunked\r\n\r\nzz\r\n"):
+            with socket.create_connection((host, port), timeout=5) as s:
+                s.sendall(head)
+                reply = s.recv(200)
+                assert reply.startswith(b"HTTP/1.") and reply.split(b" ")[1] == b"400", reply
+        assert get(server.url + "api/status")[0] == 200  # the page goes on
+    assert not [r for r in caplog.records if r.exc_info], [r.getMessage() for r in caplog.records if r.exc_info]
+    said = [r.getMessage() for r in caplog.records if r.name == "aiohttp.server"]
+    assert len(said) == 3 and all("bad request from 127.0.0.1" in m for m in said), said
