@@ -481,14 +481,21 @@ def _nest(flat: Mapping[str, Any]) -> dict:
 
 # ------------------------------------------------------------------ loading
 
+#: The largest configuration file read: every key with its comment is ~20 KB
+#: (``midspan config example``); a file past this is something else given by mistake.
+MAX_CONFIG_BYTES = 1 * MIB
+
+
 def load(path: str | os.PathLike) -> Config:
     """Read and validate a TOML file; ``ConfigError`` says what is wrong and where."""
     path = os.fspath(path)
     try:
         with open(path, "rb") as fh:
-            text = fh.read()
+            text = fh.read(MAX_CONFIG_BYTES + 1)
     except OSError as exc:
         raise ConfigError(f"cannot read configuration {path}: {exc.strerror or exc}") from None
+    if len(text) > MAX_CONFIG_BYTES:
+        raise ConfigError(f"{path}: larger than {MAX_CONFIG_BYTES // MIB} MiB: not a configuration")
     try:
         return loads(text.decode("utf-8"), source=path)
     except UnicodeDecodeError as exc:

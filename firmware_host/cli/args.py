@@ -191,11 +191,21 @@ def device_path(value: str) -> str:
 @_kind("toml_file")
 def toml_file(value: str) -> str:
     """An existing, non-empty TOML file (its keys are ``config.load``'s to check)."""
+    from ..config import MAX_CONFIG_BYTES
+
     p = _readable_file(value, "a TOML configuration file")
+    if not p.is_file():
+        # read here, a pipe would be empty when the command reads it (and 'OK'); a device endless
+        raise argparse.ArgumentTypeError(f"{value!r} is not a regular file (a pipe or a device); "
+                                         "expected a TOML configuration file")
     try:
-        text = p.read_bytes()
+        with open(p, "rb") as fh:
+            text = fh.read(MAX_CONFIG_BYTES + 1)
     except OSError as exc:
         raise argparse.ArgumentTypeError(f"cannot read {value!r}: {exc.strerror or exc}") from None
+    if len(text) > MAX_CONFIG_BYTES:
+        raise argparse.ArgumentTypeError(f"{value!r} is larger than {MAX_CONFIG_BYTES >> 20} MiB; "
+                                         "expected a TOML configuration file")
     if not text.strip():
         raise argparse.ArgumentTypeError(
             f"{value!r} is empty; expected a TOML configuration (see midspan config example)")

@@ -3,6 +3,7 @@ bad key or value gives a message naming the key, the value and what is allowed."
 from __future__ import annotations
 
 import json
+import os
 import tomllib
 from pathlib import Path
 
@@ -283,3 +284,35 @@ def test_every_sensor_profile_config_check_accepts_builds_a_filter_and_a_twin(na
     assert fuser.cfg.sensor == settings.fusion.sensor
     twin = SimADXL355(World(seed=3), profile=PROFILES[name])
     assert twin.profile.name == name and twin.profile.noise_sigma_mps2(1000.0) > 0.0
+
+
+def test_a_configuration_that_is_a_pipe_or_endless_is_refused_not_read_twice_or_whole(tmp_path, capsys):
+    """A pipe (``config check <(generate)``) is read once by the check of the command line: the
+    configuration read after it would be empty and 'OK'; /dev/zero or a recording given by
+    mistake would be read whole into memory."""
+    import threading
+
+    fifo = tmp_path / "conf.fifo"
+    os.mkfifo(fifo)
+    def feed():
+        try:
+            fifo.write_text("[accel]\nodr_hz = 'x'\n")
+        except BrokenPipeError:  # the reader closed it first
+            pass
+
+    feeder = threading.Thread(target=feed, daemon=True)
+    feeder.start()
+    assert cli.main(["config", "check", str(fifo)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "not a regular file" in err, err
+    feeder.join(5)
+    assert cli.main(["config", "check", "/dev/zero"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "not a regular file" in err, err
+    big = tmp_path / "big.toml"
+    big.write_bytes(b"# a comment\n" * (config.MAX_CONFIG_BYTES // 12 + 1))
+    assert cli.main(["config", "check", str(big)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "larger than" in err, err
+    with pytest.raises(ConfigError, match="larger than"):
+        config.load(big)
