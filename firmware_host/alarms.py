@@ -139,7 +139,7 @@ class ThresholdStore:
     def _load(path: Path, base: AlarmThresholds) -> AlarmThresholds:
         try:
             data = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, ValueError) as exc:
+        except (OSError, ValueError, RecursionError) as exc:  # (JSON nested too deep: RecursionError)
             raise ThresholdError(f"{path}: cannot read thresholds: {exc}") from exc
         if not isinstance(data, dict):
             raise ThresholdError(f"{path}: expected a JSON object of thresholds, got {type(data).__name__}")

@@ -107,6 +107,7 @@ def test_rejected_update_changes_nothing(tmp_path):
 
 @pytest.mark.parametrize("content,needle", [
     ("{not json", "cannot read"), ("[1, 2]", "JSON object"), ('{"dynamic_limit_m": 50}', "outside"),
+    ("[" * 100_000 + "]" * 100_000, "cannot read"),  # nested past what the JSON parser recurses
 ])
 def test_corrupt_threshold_file_is_an_error_naming_the_file(tmp_path, content, needle):
     path = tmp_path / "th.json"
