@@ -50,7 +50,8 @@ class CommandHandler:
                                "reconnection): publish it with retain = false")
             try:
                 body = json.loads(payload)
-            except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+                # (RecursionError: nested past what the parser recurses)
                 raise _Refused(f"the payload is not JSON: {exc}") from None
             if not isinstance(body, dict):
                 raise _Refused("the payload must be a JSON object {\"id\": ..., \"values\": {...}}")
@@ -85,3 +86,4 @@ class CommandHandler:
 
 class _Refused(Exception):
     pass
+

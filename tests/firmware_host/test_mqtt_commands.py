@@ -49,6 +49,7 @@ def test_refusals_apply_nothing_and_say_why(caplog):
         (("set", _cmd({"dynamic_limit_m": 0.08, "hysteresis_frac": 0.1})), "allow-list"),  # all or nothing
         (("set", _cmd({"dynamic_limit_m": 0.08, "datum_setpoint_m": 1e6})), "outside"),
         (("set", b"{not json"), "not JSON"),
+        (("set", b"[" * 100_000 + b"]" * 100_000), "not JSON"),   # nested past the parser's depth
         (("set", _cmd({})), "non-empty"),
         (("reboot", _cmd({"dynamic_limit_m": 0.08})), "unknown command"),
         (("set", _cmd({"dynamic_limit_m": "high"})), "not a number"),
@@ -98,3 +99,4 @@ def test_commands_are_off_by_default(broker, tmp_path):
         assert office.of("/cmd_result") == [] and h.thresholds.current().dynamic_limit_m == 0.05
     finally:
         office.close()
+
