@@ -68,16 +68,16 @@ class CommandHandler:
             except (ThresholdError, DatumError) as exc:
                 raise _Refused(str(exc)) from None
             except OSError as exc:
-                log.error("mqtt command %s (id %r) not persisted: %s", name, request_id, exc)
+                log.error("mqtt command %s (id %s) not persisted: %s", name, _short(request_id), exc)
                 self.refused += 1
                 return self._answer(name, request_id, False, f"not persisted: {exc}")
         except _Refused as exc:
             self.refused += 1
-            log.warning("mqtt command %s (id %r) refused: %s", name, request_id, exc)
+            log.warning("mqtt command %s (id %s) refused: %s", name, _short(request_id), exc)
             return self._answer(name, request_id, False, str(exc))
         self.accepted += 1
         done = {**applied.thresholds, **({} if applied.datum is None else {"datum_setpoint_m": applied.datum.height_m})}
-        log.warning("mqtt command %s (id %r) accepted: %s", name, request_id, done)
+        log.warning("mqtt command %s (id %s) accepted: %s", name, _short(request_id), done)
         return self._answer(name, request_id, True, "applied", done)
 
     def _answer(self, name, request_id, accepted, reason, applied=None) -> dict[str, Any]:
@@ -87,3 +87,9 @@ class CommandHandler:
 class _Refused(Exception):
     pass
 
+
+def _short(request_id: Any, most: int = 80) -> str:
+    """A request id for the log: whatever the sender chose (any JSON), at most ``most`` characters
+    of its repr, so that one command cannot write a megabyte into the journal."""
+    text = repr(request_id)
+    return text if len(text) <= most else f"{text[:most]}... ({len(text)} characters)"

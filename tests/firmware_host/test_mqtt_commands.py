@@ -100,3 +100,13 @@ def test_commands_are_off_by_default(broker, tmp_path):
     finally:
         office.close()
 
+
+def test_a_huge_request_id_is_answered_but_not_written_whole_into_the_log(caplog):
+    h = _handler()
+    rid = "x" * 1_000_000
+    with caplog.at_level(logging.INFO):
+        a = _answer(h("set", _cmd({"dynamic_limit_m": 0.08}, rid=rid)))
+        _answer(h("set", _cmd({"dynamic_limit_m": 9.0}, rid=rid)))
+    assert a["accepted"] and a["id"] == rid  # the answer carries it, for the sender to match
+    lines = [r.getMessage() for r in caplog.records]
+    assert len(lines) >= 2 and max(map(len, lines)) < 500, [len(m) for m in lines]
