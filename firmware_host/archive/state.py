@@ -56,8 +56,8 @@ class ArchiveState:
             self.lost_unshipped = int(data.get("lost_unshipped", 0))
             self.lost_bytes = int(data.get("lost_bytes", 0))
             self.lost = list(data.get("lost", []))
-        except (ValueError, KeyError, TypeError, AttributeError) as exc:
-            # written atomically, so not a torn write: someone else's file, or a bad card. Acquisition
+        except (ValueError, KeyError, TypeError, AttributeError, RecursionError) as exc:
+            # (RecursionError: JSON nested past what the parser recurses) written atomically, so not a torn write: someone else's file, or a bad card. Acquisition
             # must go on: keep it for a person under another name and start over (every recording is
             # then uploaded and verified again, to the same objects: nothing is lost, only traffic)
             self.files, self.lost_unshipped, self.lost_bytes, self.lost = {}, 0, 0, []

@@ -128,12 +128,13 @@ def test_folder_target_ships_verifies_resumes_and_writes_sidecar_and_manifest(tm
     assert again.is_verified(a)
 
 
-def test_a_state_file_that_is_not_ours_is_kept_aside_and_everything_is_shipped_again(tmp_path, caplog):
+@pytest.mark.parametrize("content", ['{"something": "else"}', "[" * 100_000 + "]" * 100_000])
+def test_a_state_file_that_is_not_ours_is_kept_aside_and_everything_is_shipped_again(tmp_path, caplog, content):
     from firmware_host.archive.state import STATE_NAME, ArchiveState
 
-    (tmp_path / STATE_NAME).write_text('{"something": "else"}')
+    (tmp_path / STATE_NAME).write_text(content)  # (the second: nested past what the JSON parser recurses)
     st = ArchiveState(tmp_path)
-    assert st.files == {} and (tmp_path / (STATE_NAME + ".broken")).read_text() == '{"something": "else"}'
+    assert st.files == {} and (tmp_path / (STATE_NAME + ".broken")).read_text() == content
     assert "uploaded again" in caplog.text
     st.update("midspan-a.mcap", status="verified")
     assert ArchiveState(tmp_path).is_verified(tmp_path / "midspan-a.mcap")
