@@ -486,6 +486,10 @@ def _nest(flat: Mapping[str, Any]) -> dict:
 MAX_CONFIG_BYTES = 1 * MIB
 
 
+#: What a value nested past the interpreter's recursion limit is said to be.
+TOML_TOO_DEEP = "nested deeper than the TOML parser can follow (no configuration value is)"
+
+
 def load(path: str | os.PathLike) -> Config:
     """Read and validate a TOML file; ``ConfigError`` says what is wrong and where."""
     path = os.fspath(path)
@@ -507,6 +511,8 @@ def loads(text: str, source: str = "<string>") -> Config:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+    except RecursionError:  # tomllib parses nested arrays and tables recursively, unbounded
+        raise ConfigError(f"{source}: not valid TOML: {TOML_TOO_DEEP}") from None
     return validate(data, source)
 
 

@@ -215,6 +215,10 @@ def toml_file(value: str) -> str:
         raise argparse.ArgumentTypeError(f"{value!r} is not TOML: not UTF-8 text") from None
     except tomllib.TOMLDecodeError as exc:
         raise argparse.ArgumentTypeError(f"{value!r} is not TOML: {exc}") from None
+    except RecursionError:
+        from ..config import TOML_TOO_DEEP
+
+        raise argparse.ArgumentTypeError(f"{value!r} is not TOML: {TOML_TOO_DEEP}") from None
     return value
 
 

@@ -316,3 +316,14 @@ def test_a_configuration_that_is_a_pipe_or_endless_is_refused_not_read_twice_or_
     assert len(err.strip().splitlines()) == 1 and "larger than" in err, err
     with pytest.raises(ConfigError, match="larger than"):
         config.load(big)
+
+
+@pytest.mark.parametrize("value", ["[" * 100_000 + "]" * 100_000, "{x=" * 3000 + "1" + "}" * 3000])
+def test_a_value_nested_past_the_toml_parsers_depth_is_not_toml_in_one_line(tmp_path, capsys, value):
+    deep = tmp_path / "deep.toml"
+    deep.write_text(f"a = {value}\n")
+    assert cli.main(["config", "check", str(deep)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "is not TOML" in err and "nested" in err, err[-300:]
+    with pytest.raises(ConfigError, match="not valid TOML: nested"):
+        config.load(deep)
