@@ -21,6 +21,7 @@ import os
 import tomllib
 from dataclasses import dataclass, field
 
+from ..config import TOML_TOO_DEEP
 from ..private_file import check_owner_only
 from . import ArchiveError
 
@@ -57,6 +58,8 @@ def load_credentials(path: str) -> Credentials:
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise ArchiveError(f"archive.credentials_file {path!r}: not valid TOML: {exc}") from None
+        except RecursionError:  # tomllib recurses into nested arrays and tables without a bound
+            raise ArchiveError(f"archive.credentials_file {path!r}: not valid TOML: {TOML_TOO_DEEP}") from None
         table = data.get("archive", data) if isinstance(data.get("archive"), dict) else data
     else:
         parser = configparser.ConfigParser(interpolation=None)

@@ -47,6 +47,9 @@ def test_credentials_without_a_secret_or_missing_say_so(tmp_path):
         load_credentials(str(f))
     with pytest.raises(ArchiveError, match="cannot read"):
         load_credentials(str(tmp_path / "absent"))
+    f.write_text("key = " + "[" * 100_000 + "]" * 100_000 + "\n")  # nested past what tomllib recurses
+    with pytest.raises(ArchiveError, match="not valid TOML"):
+        load_credentials(str(f))
 
 
 def test_window_wraps_midnight_and_follows_the_time_zone():
