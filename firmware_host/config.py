@@ -674,6 +674,9 @@ def _cross_checks(v: Mapping[str, Any], given: Mapping[str, Any]) -> list[str]:
         if v["accel.hpf_hz"] != 0:
             out.append(f"accel.hpf_hz = {_num(v['accel.hpf_hz'])} is not allowed: the adxl345 has no "
                        f"high-pass filter; use 0")
+    if not v["recorder.out_dir"].strip():  # Path("") is the working directory: / under systemd
+        out.append(f"recorder.out_dir = {json.dumps(v['recorder.out_dir'])} is not allowed: the folder of the "
+                   f"recordings (empty: whatever folder the box was started in)")
     if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}", v["box.id"]):
         out.append(f"box.id = {json.dumps(v['box.id'])} is not allowed: 1-64 letters, digits, '.', '_' "
                    f"or '-', starting with a letter or digit (it names files and topics)")

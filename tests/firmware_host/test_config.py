@@ -186,6 +186,9 @@ def test_bad_value_names_key_value_and_what_is_allowed(text, expected):
      'modbus.allowed_clients has "10.0.0.0/33": not an IP address or CIDR network'),
     ("[modbus.tcp]\nbind = 'localhost'\n",
      'modbus.tcp.bind = "localhost" is not allowed: expected an IP address'),
+    ("[recorder]\nout_dir = ' '\n",
+     'recorder.out_dir = " " is not allowed: the folder of the recordings (empty: whatever folder the '
+     'box was started in)'),
 ])
 def test_rules_across_keys(text, expected):
     assert one(text) == expected
