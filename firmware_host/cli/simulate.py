@@ -36,14 +36,14 @@ def add_parser(sub) -> None:
     p.add_argument("--config", metavar="FILE", type=kinds.toml_file,
                    help="start from this configuration instead of the defaults (its keys win over the scenario's)")
     p.add_argument("--duration", type=kinds.positive_float, metavar="S", help="simulated seconds (default: the scenario's)")
-    p.add_argument("--seed", type=kinds.non_negative_int, default=1)
+    p.add_argument("--seed", type=kinds.config_key("sim.seed"), default=1)
     p.add_argument("--out", metavar="DIR", type=kinds.output_dir, default="midspan-recordings", help="recording folder")
     p.add_argument("--realtime", action="store_true", help="pace the world by the wall clock")
     p.add_argument("--summary-json", metavar="FILE", type=kinds.output_file, help="write the summary against the truth")
     p.add_argument("--motion", metavar="MOTION.csv", type=kinds.csv_file, help="drive the world with this true motion (time_s,height_m)")
     p.add_argument("--gnss-replay", metavar="CAPTURE", type=kinds.input_file, help="feed a real receiver capture through the pty")
-    p.add_argument("--odr-hz", type=kinds.positive_float, help="accelerometer output rate (default: the scenario's)")
-    p.add_argument("--gnss-hz", type=kinds.positive_float, help="GNSS navigation rate (default: the scenario's)")
+    p.add_argument("--odr-hz", type=kinds.config_key("accel.odr_hz"), help="accelerometer output rate (default: the scenario's)")
+    p.add_argument("--gnss-hz", type=kinds.config_key("gnss.nav_rate_hz"), help="GNSS navigation rate (default: the scenario's)")
     p.add_argument("--fault", action="append", default=[], type=kinds.fault_spec, metavar="NAME:START:END[:k=v,...]",
                    help="switch a fault on over [START, END) s of world time, with the twin's "
                         "parameters, e.g. i2c_errors:10:20:p=0.3,errno=EIO (repeatable)")

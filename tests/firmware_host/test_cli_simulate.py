@@ -33,6 +33,10 @@ def test_bad_fault_specs_say_what(spec, words):
     (["--duration", "5", "--tick-ms", "9000"], "--duration 5 s is shorter than one acquisition period (9000 ms"),
     (["--tick-ms", "1e-9"], "--tick-ms: '1e-9' is not allowed: a number in 1..60000 ms"),
     (["--tick-ms", "1e9"], "--tick-ms: '1e9' is not allowed: a number in 1..60000 ms"),
+    (["--seed", "99999999999999999999999"], "--seed: '99999999999999999999999' is not allowed: an integer in "
+                                            "0..2147483647"),
+    (["--odr-hz", "1e9"], "--odr-hz: '1e9' is not allowed: a number in 0.1..4000 Hz"),
+    (["--gnss-hz", "0.001"], "--gnss-hz: '0.001' is not allowed: a number in 0.1..20 Hz"),
 ])
 def test_a_run_that_would_simulate_nothing_or_never_end_is_refused_in_one_line(tmp_path, capsys, words, says):
     from firmware_host.cli import main
