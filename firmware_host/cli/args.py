@@ -89,7 +89,7 @@ def positive_int(value: str) -> int:
 
 def float_in(lo: float, hi: float, unit: str = "") -> Callable[[str], float]:
     """A number in ``lo..hi`` (``unit`` for the message), for an option with no configuration key."""
-    allowed = f"a number in {lo:g}..{hi:g}{' ' + unit if unit else ''}"
+    allowed = f"a number in {lo:.12g}..{hi:.12g}{' ' + unit if unit else ''}"
 
     def check(value: str) -> float:
         return _number(value, float, allowed, lambda x: lo <= x <= hi)

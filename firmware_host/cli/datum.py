@@ -24,6 +24,11 @@ from ..errors import ConfigError
 from . import args as kinds
 
 
+#: The longest --last-s: a year (a datum is the deck's rest over the last minutes; a span no
+#: recording holds would overflow the nanosecond window), and the shortest, a second.
+LAST_S_MAX = 365 * 86400.0
+
+
 def add_parser(subparsers) -> None:
     p = subparsers.add_parser("datum", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="datum_command", metavar="ACTION")
@@ -36,7 +41,7 @@ def add_parser(subparsers) -> None:
                       help="the mean fused height of the last --last-s seconds of these recordings")
     what.add_argument("--height-m", type=kinds.config_key("datum.height_m"), metavar="H",
                       help="this ellipsoidal height, in metres")
-    s.add_argument("--last-s", type=kinds.positive_float, default=600.0, metavar="S",
+    s.add_argument("--last-s", type=kinds.float_in(1.0, LAST_S_MAX, "s"), default=600.0, metavar="S",
                    help="with --from: average the last S seconds of fused height (default 600)")
     s.add_argument("--sigma-m", type=kinds.non_negative_float, metavar="S",
                    help="with --height-m: its 1-sigma, if known")

@@ -79,3 +79,13 @@ def test_a_datum_file_that_cannot_be_written_is_one_line(tmp_path, capsys):
     assert main(["datum", "set", "--height-m", "45.0", "--config", str(conf)]) == 2
     err = capsys.readouterr().err
     assert "cannot change the datum in /proc/midspan-test/datum.json" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("last_s", ["1e300", "1e12", "0.001"])
+def test_a_last_s_no_recording_can_hold_or_too_short_to_average_is_one_line(tmp_path, capsys, last_s):
+    rec = _recording(tmp_path / "rec", minutes=1)
+    path = tmp_path / "datum.json"
+    assert main(["datum", "set", "--from", str(rec), "--last-s", last_s, "--file", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "--last-s" in err and "a number in 1..31536000 s" in err, err
+    assert not path.exists()
