@@ -136,7 +136,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--allow-writes", action="store_true", help="allow SCADA to write alarm thresholds")
     p.add_argument("--allow-client", action="append", metavar="IP", type=kinds.ip_network, help="accept TCP clients only from these addresses or CIDR networks (repeatable)")
     p.add_argument("--thresholds-file", type=kinds.output_file, help="JSON file where written thresholds persist")
-    p.add_argument("--rate-hz", type=kinds.positive_float, default=10.0, help="snapshot rate (default 10)")
+    # 0.2 Hz: two snapshots in the 10 s statistics window; 4000 Hz: the fastest accelerometer rate
+    p.add_argument("--rate-hz", type=kinds.float_in(0.2, 4000.0, "Hz"), default=10.0,
+                   help="snapshot rate, 0.2-4000 Hz (default 10)")
     p.add_argument("--duration-s", type=kinds.positive_float, help="stop after this many seconds")
     p.add_argument("--leap-s", type=kinds.config_key("timesync.leap_s"), default=DEFAULT_LEAP_S,
                    help=f"GPS - UTC for dating the synthetic snapshots (no receiver here; default {DEFAULT_LEAP_S})")

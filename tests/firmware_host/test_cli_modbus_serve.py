@@ -52,3 +52,15 @@ def test_modbus_serve_command_serves_the_source():
         proc.terminate()
         proc.wait(10)
     assert proc.returncode == 0
+
+
+@pytest.mark.parametrize("rate", ["1e9", "0.001"])
+def test_a_snapshot_rate_its_window_cannot_hold_is_one_line(capsys, rate):
+    """1e9 Hz would size the 10 s statistics window at 1e10 samples (75 GiB); 0.001 Hz gives it
+    fewer than two."""
+    from firmware_host.cli import main
+
+    assert main(["modbus-serve", "--port", "0", "--rate-hz", rate, "--duration-s", "1"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "--rate-hz" in err and "a number in 0.2..4000 Hz" in err, err
+
