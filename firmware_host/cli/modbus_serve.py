@@ -110,7 +110,10 @@ def run(args: argparse.Namespace) -> int:
     try:
         while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
             t_next += period
-            if stop.wait(max(0.0, t_next - time.monotonic())):
+            wake = t_next if deadline is None else min(t_next, deadline)  # (a slow rate stops on time)
+            if stop.wait(max(0.0, wake - time.monotonic())):
+                break
+            if deadline is not None and time.monotonic() >= deadline:
                 break
             live.publish(source.snapshot(k))
             k += 1

@@ -64,3 +64,10 @@ def test_a_snapshot_rate_its_window_cannot_hold_is_one_line(capsys, rate):
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and "--rate-hz" in err and "a number in 0.2..4000 Hz" in err, err
 
+
+def test_a_slow_rate_still_stops_at_the_duration():
+    t0 = time.monotonic()
+    out = subprocess.run([sys.executable, "-m", "firmware_host.cli.modbus_serve", "--port", "0",
+                          "--rate-hz", "0.2", "--duration-s", "1"], capture_output=True, text=True, timeout=30)
+    assert out.returncode == 0, out.stderr
+    assert time.monotonic() - t0 < 4.5  # not the 5 s of its first period (1-2 s of it is the start)
