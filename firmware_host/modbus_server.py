@@ -281,6 +281,7 @@ class ModbusExport:
         # (the RTU framer uses it to find frame boundaries, too).
         self._decoder.pdu_table = {fc: DecodePDU.pdu_table[fc] for fc in READ_FUNCTIONS + WRITE_FUNCTIONS}
         self._image_cache: tuple[object, RegisterImage] | None = None
+        self._refusal_logged = -math.inf  # monotonic s of the last refusal logged
         self._hr_cache: tuple[object, tuple[int, ...]] | None = None
         self._servers: list = []
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -499,6 +500,13 @@ _TCP_RECV_BUFFER_BYTES = 256 * 1024 + 260  # asyncio's largest recv() + one Modb
 #: Requests of one connection taken in and not yet answered, at most (Modbus/TCP leaves the
 #: number of outstanding transactions to the device; a SCADA master pipelines a few).
 MAX_PENDING_PER_CONNECTION = 16
+#: TCP clients served at once, at most: a SCADA network has a few masters, and each connection
+#: holds a file descriptor of the box's process (a systemd service's soft limit is 1024), which
+#: the recorder, the receiver and the status page need as well. One past it is closed at once.
+MAX_TCP_CONNECTIONS = 32
+#: Refusals of connections past the cap are logged at most this often (a client retrying in a
+#: loop must not fill the journal).
+REFUSAL_LOG_EVERY_S = 10.0
 
 
 class _Handler(ServerRequestHandler):
@@ -572,13 +580,25 @@ class _Handler(ServerRequestHandler):
             peer = transport.get_extra_info("peername")
             host = peer[0] if peer else None
             if not self.export.client_allowed(host):
-                self.export.stats.rejected_connections += 1
-                log.warning("modbus: connection from %s refused (not in allowed_clients)", host)
-                if self.listener is not None:
-                    self.listener.active_connections.pop(self.unique_id, None)
-                transport.abort()
+                self._refuse(transport, f"connection from {host} refused (not in allowed_clients)")
+                return
+            # (this connection is already among the listener's)
+            if self.listener is not None and len(self.listener.active_connections) > MAX_TCP_CONNECTIONS:
+                self._refuse(transport, f"connection from {host} refused: {MAX_TCP_CONNECTIONS} clients "
+                                        f"connected already", quiet=True)
                 return
         super().connection_made(transport)
+
+    def _refuse(self, transport, why: str, quiet: bool = False) -> None:
+        stats = self.export.stats
+        stats.rejected_connections += 1
+        now = time.monotonic()
+        if not quiet or now - self.export._refusal_logged >= REFUSAL_LOG_EVERY_S:
+            self.export._refusal_logged = now
+            log.warning("modbus: %s (%d refused so far)", why, stats.rejected_connections)
+        if self.listener is not None:
+            self.listener.active_connections.pop(self.unique_id, None)
+        transport.abort()
 
     def send(self, data: bytes, addr: tuple | None = None) -> None:
         # pymodbus' send() empties the receive buffer (a client's lockstep of

@@ -622,3 +622,35 @@ def test_a_client_that_pipelines_without_reading_neither_starves_others_nor_fill
         rtid, _pid, length, _unit = struct.unpack(">HHHB", recv_exact(flood, 7))
         assert rtid == tid and recv_exact(flood, length - 1)[0] == 4
     flood.close()
+
+
+def test_connections_past_the_cap_are_closed_so_idle_clients_cannot_take_every_file_descriptor(make_export):
+    """Idle connections each hold a descriptor of the box's process (a service's soft limit is
+    1024): past MAX_TCP_CONNECTIONS a new one is closed at once, so the recorder can still open
+    its next file and the clients already connected are still served."""
+    from firmware_host.modbus_server import MAX_TCP_CONNECTIONS
+
+    ex = make_export()
+    held = [raw_connect(ex) for _ in range(MAX_TCP_CONNECTIONS)]
+    try:
+        read_ok(held[0])
+        extra = [raw_connect(ex) for _ in range(5)]
+        for s in extra:
+            s.sendall(mbap(1, struct.pack(">BHH", 4, 0, 1)))
+            assert closed_by_server(s)
+            s.close()
+        assert ex.stats.rejected_connections == 5
+        read_ok(held[-1])
+        held.pop().close()
+        deadline = time.monotonic() + 2
+        while True:  # the freed place is taken by the next client
+            with raw_connect(ex) as s:
+                try:
+                    read_ok(s)
+                    break
+                except (ConnectionError, OSError):
+                    assert time.monotonic() < deadline
+                    time.sleep(0.05)
+    finally:
+        for s in held:
+            s.close()
