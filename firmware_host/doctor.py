@@ -14,6 +14,7 @@ import ctypes
 import ctypes.util
 import os
 import shutil
+import stat
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -120,6 +121,11 @@ def check_receiver(cfg, backend, wait: Callable[[float], None]) -> Check:
     if not Path(cfg["gnss.device"]).exists() and backend.kind == "real":
         return Check("GNSS receiver", False, f"{cfg['gnss.device']} does not exist",
                      "enable the UART (raspi-config nonint do_serial_hw 0, console off) or fix gnss.device")
+    if backend.kind == "real" and not stat.S_ISCHR(os.stat(cfg["gnss.device"]).st_mode):
+        # no wiring makes a file a port: the path is wrong
+        kind = "a folder" if Path(cfg["gnss.device"]).is_dir() else "a regular file"
+        return Check("GNSS receiver", False, f"{cfg['gnss.device']} is not a serial port ({kind})",
+                     "fix gnss.device: the receiver's UART, e.g. /dev/serial0 or /dev/ttyACM0")
     return Check("GNSS receiver", False, res.reason,
                  "check TX/RX wiring (receiver TX to Pi RX), power and the antenna")
 

@@ -151,3 +151,14 @@ def test_corrections_reach_the_receiver_and_their_age_reaches_modbus(tmp_path):
     assert snap.correction_age_ms != NO_CORRECTION_AGE and snap.correction_age_ms < 3000
     c = box.app.corrections.counters()
     assert c["connects"] == 1 and c["frames_forwarded"] >= rx.rtcm_frames_in
+
+
+def test_doctor_says_a_receiver_device_that_is_a_regular_file_is_not_a_serial_port(tmp_path, capsys):
+    not_a_port = tmp_path / "ttyGNSS"
+    not_a_port.write_bytes(b"\x00" * 100)  # a mistyped path that a file took, or a capture
+    conf = tmp_path / "box.toml"
+    conf.write_text(f'[gnss]\ndevice = "{not_a_port}"\n[recorder]\nout_dir = "{tmp_path / "rec"}"\n')
+    assert main(["doctor", "--config", str(conf)]) == 1
+    line = next(x for x in capsys.readouterr().out.splitlines() if "GNSS receiver" in x)
+    assert f"{not_a_port} is not a serial port (a regular file)" in line and "fix gnss.device" in line, line
+    assert "TX/RX" not in line
