@@ -117,6 +117,11 @@ def main(args) -> int:
 
     logging.basicConfig(level=logging.ERROR if args.quiet else logging.WARNING,
                         format="midspan simulate: %(name)s: %(message)s")
+    clash = kinds.overwrite_clash([("--summary-json", args.summary_json)],
+                                  [("--config", args.config), ("--motion", args.motion),
+                                   ("--gnss-replay", args.gnss_replay)])
+    if clash:  # (written at the end of the run, over what it read)
+        raise ConfigError(clash)
     planned = simulate_config(args)
     # a run that cannot record says so before it starts (RecorderError: one line, exit 2)
     check_can_record(planned["recorder.out_dir"], planned["recorder.min_free_bytes"],

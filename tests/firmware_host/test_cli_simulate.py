@@ -58,3 +58,19 @@ def test_a_motion_table_too_short_for_its_spline_names_the_file(tmp_path, capsys
     err = capsys.readouterr().err
     assert rc == 2 and len(err.strip().splitlines()) == 1, err
     assert f"{table}: {rows} rows" in err and "at least 4" in err
+
+
+@pytest.mark.parametrize("given", ["--config", "--motion", "--gnss-replay"])
+def test_a_summary_json_that_would_overwrite_an_input_is_refused(tmp_path, capsys, given):
+    from firmware_host.cli import main
+
+    path = tmp_path / "input.x"
+    content = {"--config": "[sim]\nseed = 3\n",
+               "--motion": "time_s,height_m\n" + "".join(f"{k * 0.01:.2f},0.0\n" for k in range(200)),
+               "--gnss-replay": "$GPGGA,not much*00\r\n"}[given]
+    path.write_bytes(content.encode())
+    rc = main(["simulate", given, str(path), "--summary-json", str(path), "--duration", "1",
+               "--out", str(tmp_path / "rec"), "--no-web", "--no-modbus", "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and len(err.strip().splitlines()) == 1 and "would overwrite" in err and given in err, err
+    assert path.read_bytes() == content.encode()
