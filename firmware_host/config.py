@@ -501,7 +501,8 @@ def load(path: str | os.PathLike) -> Config:
     if len(text) > MAX_CONFIG_BYTES:
         raise ConfigError(f"{path}: larger than {MAX_CONFIG_BYTES // MIB} MiB: not a configuration")
     try:
-        return loads(text.decode("utf-8"), source=path)
+        # (utf-8-sig: without the byte-order mark a Windows editor writes first)
+        return loads(text.decode("utf-8-sig"), source=path)
     except UnicodeDecodeError as exc:
         raise ConfigError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
 

@@ -210,7 +210,7 @@ def toml_file(value: str) -> str:
         raise argparse.ArgumentTypeError(
             f"{value!r} is empty; expected a TOML configuration (see midspan config example)")
     try:
-        tomllib.loads(text.decode("utf-8"))
+        tomllib.loads(text.decode("utf-8-sig"))  # (as config.load reads it)
     except UnicodeDecodeError:
         raise argparse.ArgumentTypeError(f"{value!r} is not TOML: not UTF-8 text") from None
     except tomllib.TOMLDecodeError as exc:

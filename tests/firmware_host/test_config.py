@@ -330,3 +330,13 @@ def test_a_value_nested_past_the_toml_parsers_depth_is_not_toml_in_one_line(tmp_
     assert len(err.strip().splitlines()) == 1 and "is not TOML" in err and "nested" in err, err[-300:]
     with pytest.raises(ConfigError, match="not valid TOML: nested"):
         config.load(deep)
+
+
+def test_a_file_saved_with_a_byte_order_mark_is_read(tmp_path, capsys):
+    """Windows editors (Notepad) begin UTF-8 with a byte-order mark, which tomllib takes for a
+    statement ('Invalid statement at line 1, column 1')."""
+    f = tmp_path / "box.toml"
+    f.write_bytes(b"\xef\xbb\xbf[accel]\r\nodr_hz = 250\r\n")
+    assert cli.main(["config", "check", str(f)]) == 0
+    assert "1 key(s) set" in capsys.readouterr().out
+    assert config.load(f)["accel.odr_hz"] == 250
