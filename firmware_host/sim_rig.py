@@ -33,7 +33,7 @@ from drivers.sim.profiles import CROSSBOW_IMU400CC, AccelProfile
 from drivers.sim.receiver import SimReadClock, SimReceiver
 from drivers.sim.rtk import RtkEngine
 from drivers.sim.trials import wilford_motion
-from drivers.sim.world import FAULT_NAMES, Fault, World
+from drivers.sim.world import FAULT_NAMES, FAULT_PARAMS, Fault, World
 from drivers.types import GnssFix
 from timesync.gpstime import NS_PER_S as NS
 
@@ -155,14 +155,34 @@ def parse_faults(specs) -> tuple[Fault, ...]:
             if not eq or not key.strip():
                 raise ConfigError(f"fault {spec!r}: parameter {item!r} is not key=value")
             params[key.strip()] = _fault_value(text.strip())
+        for key, value in params.items():
+            kind = FAULT_PARAMS.get(key)
+            if kind is not None and not _fault_param_ok(kind, value):
+                shown = repr(value) if isinstance(value, str) else f"{value:g}"
+                raise ConfigError(f"fault {spec!r}: {key} = {shown} is not allowed: {_FAULT_PARAM_ALLOWED[kind]}")
         out.append(Fault(name, start, end, params))
     return tuple(out)
+
+
+_FAULT_PARAM_ALLOWED = {"probability": "a probability in 0..1", "count": "a whole number of bytes >= 0",
+                        "errno": "an errno name such as EIO, or its number",
+                        "address": "a 7-bit I2C address, e.g. 0x1D"}
+
+
+def _fault_param_ok(kind: str, value) -> bool:
+    if isinstance(value, str) or isinstance(value, bool):
+        return False
+    if kind == "probability":
+        return math.isfinite(value) and 0.0 <= value <= 1.0
+    if not isinstance(value, int):
+        return False
+    return {"count": value >= 0, "errno": 1 <= value <= 4095, "address": 0 <= value <= 0x7F}[kind]
 
 
 def _fault_value(text: str):
     import errno
 
-    for conv in (int, float):
+    for conv in (int, float, lambda t: int(t, 0)):  # (the last: 0x1D, as addresses are written)
         try:
             return conv(text)
         except ValueError:

@@ -54,6 +54,15 @@ FAULT_NAMES: dict[str, str] = {
 }
 
 
+#: The parameters the twins read from a fault (their docstrings say which fault reads which),
+#: by kind: ``probability`` 0..1, ``count`` a whole number >= 0, ``errno`` a positive errno,
+#: ``address`` a 7-bit I2C address. Others are carried along unread.
+FAULT_PARAMS: dict[str, str] = {
+    "p": "probability", "partial_p": "probability", "p_byte": "probability", "p_frame": "probability",
+    "n_bytes": "count", "errno": "errno", "address": "address",
+}
+
+
 @dataclass(frozen=True)
 class Fault:
     """A fault switched on over [start_s, end_s) of world time (seconds from start)."""

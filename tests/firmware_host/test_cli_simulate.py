@@ -1,5 +1,6 @@
 """``--fault`` syntax of ``midspan simulate``: NAME:START[:END[:key=value,...]]."""
 import errno
+import re
 import math
 
 import pytest
@@ -74,3 +75,24 @@ def test_a_summary_json_that_would_overwrite_an_input_is_refused(tmp_path, capsy
     err = capsys.readouterr().err
     assert rc == 2 and len(err.strip().splitlines()) == 1 and "would overwrite" in err and given in err, err
     assert path.read_bytes() == content.encode()
+
+
+@pytest.mark.parametrize("spec, words", [
+    ("i2c_errors:1:2:p=-1", "p = -1 is not allowed: a probability in 0..1"),
+    ("i2c_errors:1:2:p=nan", "p = nan is not allowed: a probability in 0..1"),
+    ("i2c_errors:1:2:partial_p=1e308", "partial_p = 1e+308 is not allowed: a probability in 0..1"),
+    ("gnss_corrupt:1:2:p_byte=2", "p_byte = 2 is not allowed: a probability in 0..1"),
+    ("i2c_errors:1:2:errno=EBOGUS", "errno = 'EBOGUS' is not allowed: an errno name such as EIO, or its number"),
+    ("accel_unplug:1:2:address=abc", "address = 'abc' is not allowed: a 7-bit I2C address, e.g. 0x1D"),
+    ("base_garbage:1:2:n_bytes=-3", "n_bytes = -3 is not allowed: a whole number of bytes >= 0"),
+])
+def test_a_fault_parameter_out_of_its_range_is_refused_before_the_run(spec, words):
+    """A probability of -1 or NaN never fires (the fault silently absent); an errno or an
+    address a twin cannot use ended the run with a traceback when the fault came."""
+    with pytest.raises(ConfigError, match=re.escape(words)):
+        parse_faults([spec])
+
+
+def test_an_address_in_hex_is_a_number():
+    (f,) = parse_faults(["accel_unplug:1:2:address=0x1D"])
+    assert f.params == {"address": 0x1D}
