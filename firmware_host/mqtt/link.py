@@ -40,7 +40,12 @@ def parse_url(url: str, allow_plain: bool, where: str = "mqtt.url") -> BrokerAdd
         raise ConfigError(f"{where} = {url!r} is empty: give the broker as mqtts://HOST[:PORT]")
     if "://" not in text:
         text = "mqtts://" + text
-    u = urllib.parse.urlsplit(text)
+    shape = (f"{where} = {url!r}: expected SCHEME://HOST[:PORT] with nothing else (the user name "
+             f"goes in mqtt.username, the password in mqtt.password_file)")
+    try:
+        u = urllib.parse.urlsplit(text)
+    except ValueError:  # an unclosed [IPv6 bracket
+        raise ConfigError(shape) from None
     if u.scheme not in DEFAULT_PORT:
         raise ConfigError(f"{where} = {url!r}: scheme {u.scheme!r} is not allowed; use mqtts:// (TLS) "
                           f"or, with mqtt.allow_plain = true, mqtt://")
@@ -48,12 +53,15 @@ def parse_url(url: str, allow_plain: bool, where: str = "mqtt.url") -> BrokerAdd
         raise ConfigError(f"{where} = {url!r} is plain TCP (mqtt://): credentials and values would cross the "
                           f"network unencrypted; use mqtts://, or set mqtt.allow_plain = true to accept it")
     try:
-        port = u.port or DEFAULT_PORT[u.scheme]
+        port = u.port
     except ValueError:
-        raise ConfigError(f"{where} = {url!r}: the port is not a number in 1..65535") from None
-    if not u.hostname or u.path not in ("", "/") or u.query or u.username or u.password:
-        raise ConfigError(f"{where} = {url!r}: expected SCHEME://HOST[:PORT] with nothing else (the user name "
-                          f"goes in mqtt.username, the password in mqtt.password_file)")
+        port = 0
+    if port == 0:  # (0 is no broker's port; it had stood for the default)
+        raise ConfigError(f"{where} = {url!r}: the port is not a number in 1..65535")
+    port = port or DEFAULT_PORT[u.scheme]
+    if (not u.hostname or u.path not in ("", "/") or u.query or u.fragment or u.username or u.password
+            or any(c.isspace() for c in u.hostname)):
+        raise ConfigError(shape)
     return BrokerAddress(u.hostname, int(port), u.scheme == "mqtts")
 
 

@@ -5,6 +5,7 @@ restarted in the middle of its backlog. Every test is bounded (messages and wait
 from __future__ import annotations
 
 import json
+import re
 import time
 
 import pytest
@@ -259,3 +260,21 @@ def test_drops_while_the_link_is_down_degrade_the_link_entry(broker, tmp_path):
     assert state == "degraded" and extra["backlog_messages"] == 301 - st.dropped["summary"]
     assert [r.kind for r in pub.outbox.rows(limit=1000)][-1] == "alarm"
     pub.close()
+
+
+@pytest.mark.parametrize("url, says", [
+    ("mqtts://[::1", "expected SCHEME://HOST[:PORT]"),        # urllib's ValueError 'Invalid IPv6 URL'
+    ("mqtts://broker:0", "the port is not a number in 1..65535"),  # 0 had become the default 8883
+    ("mqtts://bro ker", "expected SCHEME://HOST[:PORT]"),
+    ("mqtts://broker:8883#x", "expected SCHEME://HOST[:PORT]"),
+])
+def test_a_broker_url_that_is_not_one_is_a_configuration_error(url, says):
+    with pytest.raises(ConfigError, match=re.escape(says)):
+        config.validate({"mqtt": {"enabled": True, "url": url}})
+
+
+def test_a_broker_in_brackets_is_its_ipv6_address():
+    from firmware_host.mqtt.link import parse_url
+
+    assert parse_url("mqtts://[::1]:8884", allow_plain=False) == parse_url("[::1]:8884", allow_plain=False)
+    assert parse_url("mqtts://[::1]:8884", allow_plain=False).host == "::1"
