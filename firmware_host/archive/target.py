@@ -42,7 +42,11 @@ class Target:
         u = url.strip()
         if not u:
             raise ArchiveError("archive.url is empty: give s3://bucket/prefix or file:///folder")
-        parts = urlsplit(u)
+        try:
+            parts = urlsplit(u)
+        except ValueError as exc:  # an unclosed [IPv6 bracket
+            raise ArchiveError(f"archive.url = {url!r} is not a URL ({exc}): give s3://bucket/prefix "
+                               f"or file:///folder") from None
         if parts.username or parts.password or "@" in parts.netloc:
             # s3://KEY:SECRET@bucket would put the secret in the configuration
             raise ArchiveError(f"archive.url must not hold credentials (user:secret@); use "

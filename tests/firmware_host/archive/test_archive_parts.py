@@ -95,7 +95,8 @@ def test_target_urls_and_layout(tmp_path):
     assert t.manifest_path("box-1", "2026-12-17").endswith("box-1/2026-12-17/manifest.json")
     assert Target.parse(f"file://{tmp_path}/arch").root == f"{tmp_path}/arch"
     for bad, why in (("s3://Bad_Bucket/x", "bucket name"), ("ftp://x/y", "scheme"),
-                     ("relative/path", "absolute"), ("s3://k:s@bucket/p", "credentials"), ("", "empty")):
+                     ("relative/path", "absolute"), ("s3://k:s@bucket/p", "credentials"), ("", "empty"),
+                     ("s3://[::1", "is not a URL")):  # (urllib: ValueError 'Invalid IPv6 URL')
         with pytest.raises(ArchiveError, match=why):
             Target.parse(bad)
 
