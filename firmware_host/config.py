@@ -694,9 +694,10 @@ def _cross_checks(v: Mapping[str, Any], given: Mapping[str, Any]) -> list[str]:
         for k in ("gnss.ntrip.host", "gnss.ntrip.mountpoint"):
             if not v[k]:
                 out.append(f"{k} = \"\" is not allowed: gnss.rtcm_source = \"ntrip\" needs it")
-    if v["gnss.rtcm_source"] == "tcp" and not re.fullmatch(r"[^:\s]+:\d{1,5}", v["gnss.rtcm_tcp"]):
+    tcp = re.fullmatch(r"[^:\s]+:(\d{1,5})", v["gnss.rtcm_tcp"])
+    if v["gnss.rtcm_source"] == "tcp" and not (tcp and 1 <= int(tcp[1]) <= 65535):
         out.append(f"gnss.rtcm_tcp = {json.dumps(v['gnss.rtcm_tcp'])} is not allowed: gnss.rtcm_source = "
-                   f"\"tcp\" needs host:port")
+                   f"\"tcp\" needs host:port, the port 1..65535")
     if v["gnss.rtcm_source"] == "serial" and not v["gnss.rtcm_device"]:
         out.append("gnss.rtcm_device = \"\" is not allowed: gnss.rtcm_source = \"serial\" needs a device")
     refusal = PARTS[part].drdy_refusal()

@@ -186,6 +186,12 @@ def test_bad_value_names_key_value_and_what_is_allowed(text, expected):
      'modbus.allowed_clients has "10.0.0.0/33": not an IP address or CIDR network'),
     ("[modbus.tcp]\nbind = 'localhost'\n",
      'modbus.tcp.bind = "localhost" is not allowed: expected an IP address'),
+    ("[gnss]\nrtcm_source = 'tcp'\nrtcm_tcp = 'base.local:99999'\n",
+     'gnss.rtcm_tcp = "base.local:99999" is not allowed: gnss.rtcm_source = "tcp" needs host:port, '
+     'the port 1..65535'),
+    ("[gnss]\nrtcm_source = 'tcp'\nrtcm_tcp = 'base.local:0'\n",
+     'gnss.rtcm_tcp = "base.local:0" is not allowed: gnss.rtcm_source = "tcp" needs host:port, '
+     'the port 1..65535'),
     ("[recorder]\nout_dir = ' '\n",
      'recorder.out_dir = " " is not allowed: the folder of the recordings (empty: whatever folder the '
      'box was started in)'),
