@@ -13,7 +13,7 @@ writes Parquet tables under DIR, partitioned by box and day::
     DIR/windows/...    per window: completeness, deflection range and RMS, mean height
     DIR/modes/...      per analysis window and mode: frequency, damping and their 1-sigma
     DIR/events/...     changes of health, of each device, of each alarm
-    DIR/run-report.json   done (cut-off files flagged), skipped, failed with the reason
+    DIR/run-report.json   done (cut-off files flagged, each file's warnings), skipped, failed with the reason
 
 A finished input (same size and etag/mtime) is skipped unless --force. Without --scheduler a
 local cluster of --workers processes runs the tasks; with it, the workers of that cluster
@@ -80,6 +80,9 @@ def _reprocess(args) -> int:
               f"{len(report['failed'])} failed in {report['wall_s']:.1f} s -> {args.out}")
         for url in report["cut"]:
             print(f"  cut off mid-write, read up to the cut: {url}")
+        for url, said in report["warnings"].items():
+            for w in said:
+                print(f"  warning: {url}: {w}")
         for f in report["failed"]:
             reason = f["reason"]  # (it may start with the file, as the run report keeps it)
             print(f"  failed: {f['url']}: {reason[len(f['url']) + 2:] if reason.startswith(f['url'] + ': ') else reason}")

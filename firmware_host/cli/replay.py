@@ -53,41 +53,56 @@ def add_parser(sub) -> None:
 
 
 def settings_from_metadata(meta: dict) -> ProcessorSettings:
+    """The processor settings the recording states (``recorded_config``): the whole flat
+    configuration of `midspan run`, validated as a file would be, or the older short keys with the
+    settings' own defaults for the rest. A damaged or missing value is refused, naming the key."""
+    from fusion.clipping import range_mps2
+
+    from ..recorded_config import NUMBER, PART, recorded
+
     cfg = meta.get("config") or {}
-    if "accel.odr_hz" in cfg:  # recorded by `midspan run`: the flat configuration, JSON values
-        import json
-
-        from ..config import _nest, validate
-
-        flat = {}
-        for k, v in cfg.items():
-            if k.startswith("_"):
-                continue
-            try:
-                flat[k] = json.loads(v)
-            except (TypeError, ValueError) as exc:  # a damaged file: say which key, not a traceback
-                raise ConfigError(f"the recording's configuration metadata has an unreadable value for "
-                                  f"{k!r} ({exc}); give --config FILE") from None
-        return ProcessorSettings.from_config(validate(_nest(flat), "recorded configuration"))
     try:
-        # what the recording says, the settings' own defaults for the rest
-        given = {k: conv(cfg[k]) for k, conv in (("part", str), ("merge_delay_s", float), ("leap_s", int),
+        if "accel.odr_hz" in cfg:  # recorded by `midspan run`: the flat configuration, JSON values
+            from ..config import _nest, validate
+
+            flat = {k: recorded(meta, k, lambda v: v) for k in cfg if not k.startswith("_")}
+            return ProcessorSettings.from_config(validate(_nest(flat), "recorded configuration"))
+        odr_hz = recorded(meta, "accel.odr_hz", NUMBER)
+        if odr_hz is None:
+            raise ConfigError("the recording's configuration metadata is incomplete (no accel.odr_hz)")
+        given = {k: conv(cfg[k]) for k, conv in (("merge_delay_s", float), ("leap_s", int),
                                                   ("i2c_clock_hz", float)) if k in cfg}
+        part = recorded(meta, "accel.part", PART)
+        if part is not None:
+            given["part"] = part
+        range_g = recorded(meta, "accel.range_g", NUMBER)
         return ProcessorSettings(
-            odr_hz=float(cfg["odr_hz"]),
-            fusion=FusionConfig(sensor=SENSOR_MODELS[cfg.get("fusion_profile", "adxl355")]), **given)
+            odr_hz=odr_hz, **given,
+            fusion=FusionConfig(sensor=SENSOR_MODELS[cfg.get("fusion_profile", "adxl355")],
+                                accel_range_mps2=range_mps2(range_g)))
+    except ConfigError as exc:
+        raise ConfigError(f"{exc}; give --config FILE") from None
     except (KeyError, ValueError) as exc:
-        raise ConfigError(f"the recording's configuration metadata is incomplete ({exc}); "
+        raise ConfigError(f"the recording's configuration metadata is incomplete or damaged ({exc}); "
                           "give --config FILE") from None
 
 
 def scale_mps2_per_lsb(part: str, range_g: float) -> float:
-    """m/s^2 per count, from the drivers' register maps (the FIFO counts are lossless)."""
+    """m/s^2 per count, from the drivers' register maps (the FIFO counts are lossless); a part or
+    range the drivers do not have is refused (a recording that states one is damaged)."""
     from drivers.accel import regmap
 
     if part == "adxl355":
-        return regmap.G0_MPS2 / regmap.ADXL355_LSB_PER_G[int(range_g)]
-    return regmap.G0_MPS2 / regmap.ADXL345_FULL_RES_LSB_PER_G
+        lsb = regmap.ADXL355_LSB_PER_G.get(range_g)
+        if lsb is None:
+            raise ConfigError(f"the recording's accelerometer range {range_g:g} g is not one of the adxl355's "
+                              f"({', '.join(f'{r:g}' for r in sorted(regmap.ADXL355_LSB_PER_G))} g)")
+        return regmap.G0_MPS2 / lsb
+    if part == "adxl345":
+        return regmap.G0_MPS2 / regmap.ADXL345_FULL_RES_LSB_PER_G
+    from drivers.accel import PARTS
+
+    raise ConfigError(f"the recording's accelerometer part {part!r} is not one the drivers read ({', '.join(PARTS)})")
 
 
 def raw_items(paths: list[str], reports: list[FileReport]):

@@ -136,6 +136,7 @@ def reprocess(inputs: list[str] | None, out_dir: str, *, sources: list[Source] |
         "done": sorted(done, key=lambda r: r["url"]), "skipped": [s.url for s in skipped],
         "failed": sorted(failed, key=lambda r: r["url"]),
         "cut": sorted(r["url"] for r in done if r["cut"]),
+        "warnings": {r["url"]: r["warnings"] for r in sorted(done, key=lambda r: r["url"]) if r.get("warnings")},
     }
     for path in (out / "_runs" / f"{started.strftime('%Y%m%dT%H%M%S%fZ')}.json", out / "run-report.json"):
         try:

@@ -13,7 +13,6 @@ Days are UTC (GPS time less the recording's leap seconds): the archive's folders
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,6 +22,7 @@ import pyarrow.compute as pc
 from timesync.gpstime import DEFAULT_LEAP_S, GPS_EPOCH_UNIX_S, NS_PER_S
 
 from ..mcap_read import iter_messages, read_metadata
+from ..recorded_config import TEXT, DamagedRecord, recorded
 
 STATE_FIELDS = ("height_m", "sigma_m", "dynamic_m", "vel_mps", "long_period_m", "long_period_deflection_m",
                 "bias_mps2", "scale")
@@ -35,22 +35,27 @@ DAY_NS = 86_400 * NS_PER_S
 class RecordingInfo:
     box_id: str  # the recorder's configuration metadata (``box.id``), else the archive's folder
     leap_s: int
+    warnings: tuple[str, ...] = ()  # what was damaged and what stands in for it
 
 
 def recording_info(path: str, fallback_box: str = "") -> RecordingInfo:
-    """The box and leap seconds a recording states (``config`` and ``midspan`` metadata records)."""
+    """The box and leap seconds a recording states (``config`` and ``midspan`` metadata records);
+    a damaged value gives way to the archive folder's box and the default leap seconds, said in
+    ``warnings``."""
     meta = read_metadata(path)
-    box = (meta.get("config") or {}).get("box.id")
-    if box is not None:
-        try:
-            box = json.loads(box)  # `midspan run` records the flat configuration with JSON values
-        except ValueError:
-            pass
+    said = []
     try:
-        leap = int((meta.get("midspan") or {}).get("leap_s", DEFAULT_LEAP_S))
+        box = recorded(meta, "box.id", TEXT)
+    except DamagedRecord as exc:
+        box = None
+        said.append(f"{exc}: the box is taken as {fallback_box or 'unknown'!r}")
+    text = (meta.get("midspan") or {}).get("leap_s")
+    try:
+        leap = DEFAULT_LEAP_S if text is None else int(text)
     except ValueError:
         leap = DEFAULT_LEAP_S
-    return RecordingInfo(str(box or fallback_box or "unknown"), leap)
+        said.append(f"the recording's leap_s {text!r} is unreadable: {DEFAULT_LEAP_S} s is used")
+    return RecordingInfo(str(box or fallback_box or "unknown"), leap, tuple(said))
 
 
 def utc_day_index(t_gps_ns: np.ndarray, leap_s: int) -> tuple[list[str], np.ndarray]:

@@ -27,14 +27,14 @@ class TaskError(MidspanError):
 
 
 def _replay_one(in_path: str, out_path: str | None, *, config: str | None = None, mode: str = "best",
-                sink=None) -> None:
+                sink=None) -> list[str]:
     """Re-run ``in_path``'s raw channels through the replay path: the one call into it,
     ``midspan replay``'s own (``best``: the offline estimate from the whole file, into ``sink``
     and, given ``out_path``, an MCAP; ``exact``: the live stream again into ``out_path``;
-    docs/reprocess.md)."""
+    docs/reprocess.md). Returns the re-processing's warnings."""
     from ..reprocess import reprocess_file
 
-    reprocess_file(in_path, out_path, config=config, mode=mode, sink=sink)
+    return reprocess_file(in_path, out_path, config=config, mode=mode, sink=sink).warnings
 
 
 def process_one(source: dict, out_dir: str, *, config_text: str | None = None, decimate: int = 1,
@@ -57,12 +57,12 @@ def process_one(source: dict, out_dir: str, *, config_text: str | None = None, d
                 Path(config).write_text(config_text)
             if mode == "best":
                 builder = TableBuilder(info, decimate=decimate, window_s=window_s)
-                _replay_one(local, None, config=config, mode=mode, sink=builder)
+                said = _replay_one(local, None, config=config, mode=mode, sink=builder)
                 t_replay = time.monotonic() - t0
                 tables = builder.tables()
             else:
                 replayed = os.path.join(work, "replay.mcap")
-                _replay_one(local, replayed, config=config, mode=mode)
+                said = _replay_one(local, replayed, config=config, mode=mode)
                 t_replay = time.monotonic() - t0
                 tables = tables_from_replay(replayed, info, decimate=decimate, window_s=window_s, source=local)
             stem = f"{Path(src.url).stem}-{source_key(src.url)}"
@@ -82,6 +82,7 @@ def process_one(source: dict, out_dir: str, *, config_text: str | None = None, d
         t = tables["state"].column("t_gps_ns")
         record = {
             "box": info.box_id, "cut": not complete, "files": files,
+            "warnings": [*info.warnings, *said],
             "days": sorted(set(tables["windows"].column("day").to_pylist())),
             "rows": {name: tables[name].num_rows for name in TABLES},
             "data_s": (t[-1].as_py() - t[0].as_py()) / 1e9 if len(t) > 1 else 0.0,

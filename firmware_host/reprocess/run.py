@@ -14,18 +14,21 @@ import os
 import shutil
 import tempfile
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 from threadpoolctl import threadpool_limits
 
+from fusion.clipping import range_mps2
 from fusion.errors import FusionError
+from fusion.model import G0_MPS2
 
 from ..batch_gc import batch_gc
 from ..datum import datum_from_metadata
 from ..errors import MidspanError
 from ..mcap_read import FileReport, expand_paths, metadata_records
 from ..mcap_writer import REPROCESS_ZSTD_LEVEL
+from ..recorded_config import NUMBER, PART, DamagedRecord, recorded
 from ..recorder import Recorder, reprocessed_metadata
 from .chunks import ChunkedFuser
 from .inputs import InputDecoder
@@ -87,46 +90,52 @@ def load_settings(meta: dict, config=None, warnings: list[str] | None = None):
     return settings
 
 
-def _recorded(cfg: dict, key: str):
-    """A value of the recording's configuration metadata: the flat key of `midspan run`
-    (``accel.part``, a JSON value) or the short one of older files (``part``), else None."""
-    import json
-
-    if f"accel.{key}" in cfg:
-        try:
-            return json.loads(cfg[f"accel.{key}"])
-        except (TypeError, ValueError):
-            return None
-    return cfg.get(key)
-
-
 def hold_to_recording(settings, meta: dict) -> list[str]:
-    """The accelerometer's part and rate as the recording states them, whatever a configuration
-    says: its counts are that part's LSBs, read at that rate (another part's scale made a bias
-    of 1e4 m/s^2, another rate dropped half the samples). What was changed, said."""
-    cfg = meta.get("config") or {}
+    """The accelerometer's part, rate and range as the recording states them, whatever a
+    configuration says: its counts are that part's LSBs at that range, read at that rate
+    (another part's scale made a bias of 1e4 m/s^2, another rate dropped half the samples,
+    another range moves the clipping test). What was changed, said; a recorded value that is
+    damaged leaves the configuration's, said too."""
     said = []
-    for key, conv in (("part", str), ("odr_hz", float)):
-        v = _recorded(cfg, key)
-        if v is None:
-            continue
+    held = (("part", PART, settings.part),
+            ("odr_hz", NUMBER, settings.odr_hz),
+            ("range_g", NUMBER, _range_g(settings)))
+    for key, kind, mine in held:
         try:
-            v = conv(v)
-        except (TypeError, ValueError):
+            v = recorded(meta, f"accel.{key}", kind)
+        except DamagedRecord as exc:
+            said.append(f"{exc}: the configuration's accel.{key} {mine!r} is used")
             continue
-        mine = getattr(settings, key)
-        if mine != v:
-            said.append(f"the configuration's accel.{key} {mine!r} is not the recording's {v!r}: "
-                        "the recording's is used (its samples were read so)")
+        if v is None or v == mine or (key == "range_g" and range_mps2(v) == settings.fusion.accel_range_mps2):
+            continue
+        said.append(f"the configuration's accel.{key} {mine!r} is not the recording's {v!r}: "
+                    "the recording's is used (its samples were read so)")
+        if key == "range_g":
+            settings.fusion = replace(settings.fusion, accel_range_mps2=range_mps2(v))
+        else:
             setattr(settings, key, v)
     return said
 
 
+def _range_g(settings) -> float | None:
+    """The settings' accelerometer range in g (None: not known to them)."""
+    full = settings.fusion.accel_range_mps2
+    return None if full is None else round(full / G0_MPS2, 9)
+
+
 def _scale(meta: dict, settings) -> float:
+    """m/s^2 per FIFO count: the settings' part at the recording's range (older files that state
+    none ran at 2 g); a damaged recorded range gives way to the settings' (a configuration's,
+    said by ``hold_to_recording``), with none there the refusal."""
     from ..cli.replay import scale_mps2_per_lsb
 
-    cfg = meta.get("config") or {}
-    return scale_mps2_per_lsb(settings.part, float(cfg.get("range_g", cfg.get("accel.range_g", 2))))
+    try:
+        range_g = recorded(meta, "accel.range_g", NUMBER)
+    except DamagedRecord:
+        range_g = _range_g(settings)
+        if range_g is None:
+            raise
+    return scale_mps2_per_lsb(settings.part, 2.0 if range_g is None else range_g)
 
 
 def replay_recorder(out: Path, paths: list[str], records: list, replay: dict, **recorder_kw):

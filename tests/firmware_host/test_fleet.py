@@ -298,6 +298,23 @@ def test_the_commands_end_to_end_and_the_report(archive, tmp_path, capsys):
     assert json.loads((out / "report" / "summary.json").read_text())["boxes"].keys() == summary["boxes"].keys()
 
 
+def test_the_replays_warnings_reach_the_run_report_and_the_screen(archive, tmp_path, capsys):
+    # a --config naming another part and rate is held to the recording's, as in `midspan replay`;
+    # the fleet had thrown the replay's words away, so a user never learned the config was overridden
+    toml = tmp_path / "c.toml"
+    toml.write_text('[accel]\npart = "adxl345"\nodr_hz = 100\nrange_g = 16\n')
+    out = tmp_path / "tables"
+    north = archive / "north"
+    assert main(["fleet", "reprocess", str(north), "--out", str(out), "--workers", "1", "--config", str(toml)]) == 0
+    printed = capsys.readouterr().out
+    url = str(next(north.rglob("*.mcap")).resolve())
+    assert f"warning: {url}: the configuration's accel.part 'adxl345' is not the recording's 'adxl355'" in printed, printed
+    said = json.loads((out / "run-report.json").read_text())["warnings"][url]
+    assert [w.split(" is not")[0] for w in said] == [
+        "the configuration's accel.part 'adxl345'", "the configuration's accel.odr_hz 100.0",
+        "the configuration's accel.range_g 16.0"], said
+
+
 def test_report_names_the_table_files_it_cannot_read_and_reports_the_rest(archive, tmp_path, capsys):
     # a part file damaged after the run (garbage, or columns of another type) was skipped without
     # a word (the box's day vanished from the report) or ended in pyarrow's ArrowInvalid traceback

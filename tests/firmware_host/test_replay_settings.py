@@ -1,5 +1,6 @@
 """A recording's configuration metadata, read back for replay: a damaged value is one clear
-ConfigError naming the key, never a JSON traceback."""
+ConfigError naming the key, never a JSON traceback; with a configuration given, its value stands
+in for a damaged one, said."""
 from __future__ import annotations
 
 import json
@@ -18,3 +19,84 @@ def test_a_recorded_configuration_reads_back():
 def test_an_unreadable_recorded_value_names_its_key():
     with pytest.raises(ConfigError, match=r"'accel.range_g'.*--config FILE"):
         settings_from_metadata({"config": {"accel.odr_hz": "125.0", "accel.range_g": "{not json"}})
+
+
+# --- the one reader (firmware_host.recorded_config) and what stands in for a damaged value
+
+def test_the_reader_takes_the_flat_form_then_the_short_one_and_none_when_absent():
+    from firmware_host.recorded_config import NUMBER, TEXT, recorded
+
+    flat = {"config": {"accel.part": json.dumps("adxl345"), "accel.range_g": json.dumps(16)}}
+    assert recorded(flat, "accel.part", TEXT) == "adxl345"
+    assert recorded(flat, "accel.range_g", NUMBER) == 16.0
+    assert recorded(flat, "accel.odr_hz", NUMBER) is None
+    short = {"config": {"part": "adxl355", "odr_hz": "125", "range_g": "4"}}
+    assert recorded(short, "accel.part", TEXT) == "adxl355"
+    assert recorded(short, "accel.odr_hz", NUMBER) == 125.0 and recorded(short, "accel.range_g", NUMBER) == 4.0
+    assert recorded({}, "box.id", TEXT) is None
+
+
+@pytest.mark.parametrize("cfg, key, kind, needle", [
+    ({"accel.part": "adxl3"}, "accel.part", "TEXT", "not a JSON value"),
+    ({"accel.part": "355"}, "accel.part", "TEXT", "text, not int"),
+    ({"accel.range_g": '"two"'}, "accel.range_g", "NUMBER", "a number, not str"),
+    ({"accel.odr_hz": "true"}, "accel.odr_hz", "NUMBER", "a number, not bool"),
+    ({"odr_hz": "fast"}, "accel.odr_hz", "NUMBER", "not a number"),
+])
+def test_a_damaged_value_is_refused_naming_the_key_and_its_text(cfg, key, kind, needle):
+    from firmware_host import recorded_config as rc
+
+    with pytest.raises(rc.DamagedRecord, match=needle) as info:
+        rc.recorded({"config": cfg}, key, getattr(rc, kind))
+    text = str(info.value)
+    assert next(iter(cfg)) in text and repr(next(iter(cfg.values()))) in text, text
+
+
+def test_a_damaged_part_with_no_configuration_is_refused_and_with_one_the_configurations_is_used_and_said():
+    from firmware_host.processor import ProcessorSettings
+    from firmware_host.reprocess.run import _scale, hold_to_recording
+
+    meta = {"config": {"part": "adxl3{", "odr_hz": "100", "range_g": "16"}}
+    with pytest.raises(ConfigError, match=r"'part'.*--config FILE"):
+        settings_from_metadata(meta)
+    mine = ProcessorSettings(odr_hz=100.0, part="adxl345")
+    said = hold_to_recording(mine, {"config": {"accel.part": "adxl3{", "accel.odr_hz": "100"}})
+    assert len(said) == 1 and "unreadable 'accel.part'" in said[0] and "'adxl345' is used" in said[0], said
+    assert mine.part == "adxl345"
+    # a recorded range the part does not have is refused, not scaled by a guess
+    with pytest.raises(ConfigError, match="range 3 g is not one of the adxl355's"):
+        _scale({"config": {"accel.range_g": "3"}}, ProcessorSettings(odr_hz=125.0))
+    with pytest.raises(ConfigError, match="part 'adxl999' is not one the drivers read"):
+        _scale({}, ProcessorSettings(odr_hz=125.0, part="adxl999"))
+
+
+def test_the_recorded_range_holds_the_clipping_test_and_a_damaged_one_gives_way_to_the_configurations():
+    from firmware_host.processor import ProcessorSettings
+    from firmware_host.reprocess.run import _scale, hold_to_recording
+    from fusion.config import FusionConfig
+    from fusion.model import G0_MPS2
+
+    mine = ProcessorSettings(odr_hz=125.0, fusion=FusionConfig(accel_range_mps2=8 * G0_MPS2))
+    said = hold_to_recording(mine, {"config": {"accel.range_g": "2"}})
+    assert said == ["the configuration's accel.range_g 8.0 is not the recording's 2.0: the recording's is used "
+                    "(its samples were read so)"]
+    assert mine.fusion.accel_range_mps2 == pytest.approx(2 * G0_MPS2)
+    damaged = {"config": {"accel.range_g": "2g"}}
+    mine = ProcessorSettings(odr_hz=125.0, fusion=FusionConfig(accel_range_mps2=4 * G0_MPS2))
+    assert "'accel.range_g'" in hold_to_recording(mine, damaged)[0]
+    assert _scale(damaged, mine) == pytest.approx(G0_MPS2 / 128_000)  # the configuration's 4 g
+    with pytest.raises(ConfigError, match="unreadable 'accel.range_g'"):
+        _scale(damaged, ProcessorSettings(odr_hz=125.0))  # nothing to stand in
+
+
+def test_a_damaged_box_id_or_leap_second_gives_way_and_is_said(monkeypatch):
+    from firmware_host.fleet import tables
+
+    monkeypatch.setattr(tables, "read_metadata", lambda path: {
+        "config": {"box.id": '"north'}, "midspan": {"leap_s": "eighteen"}})
+    info = tables.recording_info("x.mcap", fallback_box="north-folder")
+    assert info.box_id == "north-folder" and info.leap_s == 18
+    assert len(info.warnings) == 2 and "unreadable 'box.id'" in info.warnings[0], info.warnings
+    assert "'north-folder'" in info.warnings[0] and "'eighteen'" in info.warnings[1]
+    monkeypatch.setattr(tables, "read_metadata", lambda path: {"config": {"box.id": json.dumps("south")}})
+    assert tables.recording_info("x.mcap", "folder") == tables.RecordingInfo("south", 18, ())

@@ -173,7 +173,7 @@ def test_replay_of_two_boxes_recordings_together_is_refused_naming_them(recordin
 
 
 @pytest.mark.parametrize("mode", ["best", "exact"])
-def test_a_config_naming_another_part_and_rate_is_held_to_the_recordings(recording, tmp_path, capsys, mode):
+def test_a_config_naming_another_part_rate_and_range_is_held_to_the_recordings(recording, tmp_path, capsys, mode):
     # the counts are the recorded part's, read at its rate: '--config' naming an adxl355 at 125 Hz
     # for this adxl345 at 100 Hz scaled them by the other part's LSB (a bias of ~1e4 m/s^2 with
     # the parts swapped) and timed them at the other rate, exit 0 and no word said
@@ -187,6 +187,7 @@ def test_a_config_naming_another_part_and_rate_is_held_to_the_recordings(recordi
     text = said.out + said.err
     assert "accel.part 'adxl355' is not the recording's 'adxl345'" in text, text
     assert "accel.odr_hz 125.0 is not the recording's 100.0" in text, text
+    assert "accel.range_g 2.0 is not the recording's 16.0" in text, text  # the clipping test's full scale
     a, b = state(plain), state(given)
     assert len(b["t_gps_ns"]) == len(a["t_gps_ns"])
     bias = np.array([r["bias_mps2"] for r in iter_rows(str(given), "/fusion/state")], dtype=float)
