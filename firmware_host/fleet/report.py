@@ -1,7 +1,9 @@
 """``midspan fleet report DIR``: what the tables of ``fleet reprocess`` say, per box.
 
 - modes over time: per mode track and day, the median frequency and damping and their
-  scatter (standard deviation over the day's windows), with the windows' own 1-sigma;
+  scatter (standard deviation over the day's windows), with the windows' own 1-sigma, and the
+  least damping the windows resolve (``fusion.resolution.damping_floor``): a damping below it is
+  printed as that bound;
 - the deflection envelope per day: the dynamic part's least and greatest value and its
   greatest window RMS, and the long-period deflection's range where a datum was known;
 - data completeness per day: the fused data's seconds against the day's 86,400, and the
@@ -21,6 +23,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.dataset as ds
+
+from fusion.resolution import damping_floor
 
 from ..errors import MidspanError
 from .store import write_json
@@ -98,6 +102,16 @@ def _stat(x: np.ndarray, fn) -> float | None:
     return float(fn(x)) if len(x) else None
 
 
+def _damping_text(m: dict) -> str:
+    """A track's damping as printed: below the floor its windows resolve, only that bound."""
+    z, floor = m["damping"], m.get("damping_floor")
+    if z is None:
+        return ""
+    if floor is not None and z < floor:
+        return f", damping below {floor:.4f} (narrower than its windows resolve)"
+    return f", damping {z:.4f} (scatter {m['damping_scatter']:.4f})"
+
+
 def fleet_report(root: str, *, plot_dir: str | None = None) -> dict:
     """The summary of every box in ``root`` (see the module docstring), written beside the tables."""
     skipped: list[str] = []
@@ -130,7 +144,9 @@ def fleet_report(root: str, *, plot_dir: str | None = None) -> dict:
                 "freq_hz": _stat(m["freq_hz"], np.median), "freq_scatter_hz": _stat(m["freq_hz"], np.std),
                 "freq_sigma_hz": _stat(m["freq_std_hz"], np.median),
                 "damping": _stat(m["damping"], np.median), "damping_scatter": _stat(m["damping"], np.std),
-                "damping_sigma": _stat(m["damping_std"], np.median)})
+                "damping_sigma": _stat(m["damping_std"], np.median),
+                # below it the windows hold the mode as a line: its damping is not told by them
+                "damping_floor": _stat(damping_floor(m["freq_hz"], m["window_s"]), np.median)})
     if events is not None and events.num_rows:
         for (box, day, kind, state), e in _groups(events, ["box", "day", "kind", "state"]).items():
             per_day = boxes.setdefault(box, {"days": {}, "modes": [], "events": {}})["events"].setdefault(day, {})
@@ -213,7 +229,7 @@ def print_summary(summary: dict) -> None:
             print(f"  {d}: {100 * v['completeness_of_day']:.2f} % of the day, {env}")
         for m in b["modes"]:
             if m["freq_hz"] is not None:
-                damp = f", damping {m['damping']:.4f}" if m["damping"] is not None else ""
+                damp = _damping_text(m)
                 print(f"  {m['day']} {m['track']}: {m['freq_hz']:.3f} Hz (scatter {m['freq_scatter_hz']:.3f}){damp} "
                       f"over {m['windows']} window(s)")
     for why in summary.get("skipped_files", []):

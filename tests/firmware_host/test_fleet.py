@@ -294,6 +294,18 @@ def test_the_commands_end_to_end_and_the_report(archive, tmp_path, capsys):
         assert day["dynamic_min_m"] <= day["dynamic_max_m"]
         assert (plots / f"fleet-{box}.png").stat().st_size > 1000
     assert any(m["freq_hz"] for m in summary["boxes"]["north"]["modes"])
+    # the simulated deck's modes are steady sines: damping below what the windows resolve (one bin,
+    # 1 / (f T), of each row's window) is said as that bound, not as "damping 0.0000"
+    rows = read_table(out, "modes").to_pylist()
+    for m in (m for m in summary["boxes"]["north"]["modes"] if m["freq_hz"]):
+        mine = [r for r in rows if r["box"] == "north" and f"track {r['track_id']}" == m["track"]]
+        assert m["damping_floor"] == pytest.approx(np.median([1 / (r["freq_hz"] * r["window_s"]) for r in mine])), m
+        assert 1 / (m["freq_hz"] * 30.0) <= m["damping_floor"], m  # windows of at most modes.window_s
+    assert main(["fleet", "report", str(out)]) == 0
+    printed = capsys.readouterr().out
+    lines = [ln for ln in printed.splitlines() if " Hz (scatter" in ln]
+    assert lines and all("damping below" in ln or "damping 0.0000" not in ln for ln in lines), printed
+    assert any("narrower than its windows resolve" in ln for ln in lines), printed
     assert (out / "report" / "days.csv").read_text().count("\n") == 3  # header + 2 box-days
     assert json.loads((out / "report" / "summary.json").read_text())["boxes"].keys() == summary["boxes"].keys()
 
