@@ -21,6 +21,7 @@ from typing import Mapping
 
 import numpy as np
 
+from fusion.resolution import damping_floor
 from timesync.gpstime import NS_PER_S as NS
 
 from ..schemas import encode
@@ -143,7 +144,12 @@ class WebFeed:
 
     def publish_modes(self, payload: Mapping, freq_hz: np.ndarray | None = None,
                       psd: np.ndarray | None = None) -> None:
-        """The ``/fusion/modes`` payload and the spectrum the modes were found in (m^2/Hz)."""
+        """The ``/fusion/modes`` payload and the spectrum the modes were found in (m^2/Hz), with
+        each mode's ``damping_floor``: the least damping its window resolves (the page shows a
+        damping below it as that bound)."""
+        window_s, freq = payload.get("window_s"), payload.get("freq_hz")
+        if freq is not None and window_s:
+            payload = {**payload, "damping_floor": damping_floor(np.asarray(freq, dtype=float), float(window_s))}
         self._modes = _json(payload)
         if freq_hz is not None and psd is not None:
             f, p = np.asarray(freq_hz, dtype=float), np.asarray(psd, dtype=float)

@@ -220,6 +220,12 @@ def test_fields_other_parts_add_later_show_when_present_and_break_nothing_when_a
                 assert not damping.is_visible()
                 assert title == "Height and dynamic deflection"
             assert page.locator("#modes td").nth(1).text_content() == "1.700 Hz"
+            if later_fields:
+                # a mode narrower than its 300 s window resolves (a line, as the simulated deck's
+                # steady sines): its damping shown as the bound 1 / (f T), not as "0.00 %"
+                srv.feed.publish_modes({**modes, "t_gps_ns": t + 10**9, "damping_ratio": [2e-6]})  # a new window
+                page.wait_for_function("document.querySelector('#modes td.damping').textContent.startsWith('<')")
+                assert damping.text_content() == f"< {100 / (1.7 * 300):.2f} %"
             # a phone's width: nothing wider than the screen
             assert page.evaluate("document.documentElement.scrollWidth") <= 390
             b.close()

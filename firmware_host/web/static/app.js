@@ -155,6 +155,12 @@ function showSpectrum(sp) {
   }
 }
 
+function dampingText(md) {
+  if (!fin(md.damping)) return "–";
+  if (fin(md.floor) && md.damping < md.floor) return `< ${(md.floor * 100).toFixed(2)} %`;
+  return `${(md.damping * 100).toFixed(2)} %`;
+}
+
 function showModes(m) {
   const body = $("modes");
   body.replaceChildren();
@@ -164,17 +170,20 @@ function showModes(m) {
     body.appendChild(tr);
     return;
   }
-  // damping per mode, when the box sends it (any list whose name starts with "damping")
-  const dkey = Object.keys(m).find((k) => k.startsWith("damping") && Array.isArray(m[k]));
+  // damping per mode, when the box sends it (a list named "damping..." other than its sigma and
+  // floor); below the floor its window resolves (damping_floor) it is shown as that bound
+  const dkey = Object.keys(m).find((k) => k.startsWith("damping") && Array.isArray(m[k]) &&
+    !k.endsWith("_std") && k !== "damping_floor");
   $("modes").closest("table").classList.toggle("has-damping", !!dkey);
+  const floor = Array.isArray(m.damping_floor) ? m.damping_floor : [];
   state.modes = m.freq_hz.map((f, i) => ({ freq_hz: f, amplitude_m: m.amplitude_m[i], snr_db: m.snr_db[i],
-    damping: dkey ? m[dkey][i] : null }));
+    damping: dkey ? m[dkey][i] : null, floor: floor[i] }));
   setText("modes-window", fin(m.window_s) ? `(last ${duration(m.window_s)})` : "");
   state.modes.forEach((md, i) => {
     const tr = el("tr");
     tr.append(el("td", "", String(i + 1)), el("td", "", `${fmt(md.freq_hz, 1, 3)} Hz`),
       el("td", "", `${fmt(md.amplitude_m, 1e3, 2)} mm`), el("td", "", `${fmt(md.snr_db, 1, 0)} dB`),
-      el("td", "damping", fin(md.damping) ? `${(md.damping * 100).toFixed(2)} %` : "–"));
+      el("td", "damping", dampingText(md)));
     body.appendChild(tr);
   });
   if (!state.modes.length) {
