@@ -90,6 +90,9 @@ def test_replay_with_the_recorded_config_reproduces_the_fused_state(paper, tmp_p
     assert any(v[3] is None for v in a.values()) and any(v[3] is not None for v in a.values())
     assert [(n, r) for n, r in metadata_records(replayed) if n == "datum"] == \
         [(n, r) for n, r in metadata_records(sorted(out.glob("*.mcap"))[0]) if n == "datum"]
+    # chunked at the box's own period (recorder.flush_s), as its recorder says it wrote
+    flush = [dict(metadata_records(p))["midspan"]["flush_s"] for p in (sorted(out.glob("*.mcap"))[0], replayed)]
+    assert flush[0] == flush[1] and float(flush[0]) > 0
     # another lag re-processes: the stream differs
     other = tmp_path / "other.mcap"
     assert main(["replay", str(out), "--out", str(other), "--quiet", "--mode", "exact", "--lag-s", "0.5"]) == 0

@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from firmware_host.cli.replay import settings_from_metadata
+from firmware_host.cli.replay import recorded_flush, settings_from_metadata
 from firmware_host.errors import ConfigError
 
 
@@ -100,3 +100,11 @@ def test_a_damaged_box_id_or_leap_second_gives_way_and_is_said(monkeypatch):
     assert "'north-folder'" in info.warnings[0] and "'eighteen'" in info.warnings[1]
     monkeypatch.setattr(tables, "read_metadata", lambda path: {"config": {"box.id": json.dumps("south")}})
     assert tables.recording_info("x.mcap", "folder") == tables.RecordingInfo("south", 18, ())
+
+
+def test_the_replay_is_chunked_at_the_recorded_flush_period():
+    assert recorded_flush({"midspan": {"flush_s": "2.0"}}) == {"flush_s": 2.0}
+    # a recording that does not say (or says nonsense): the recorder's own default
+    for meta in ({}, {"midspan": {}}, {"midspan": {"flush_s": "soon"}}, {"midspan": {"flush_s": "0"}},
+                 {"midspan": {"flush_s": "nan"}}, {"midspan": {"flush_s": "inf"}}):
+        assert recorded_flush(meta) == {}, meta
