@@ -152,7 +152,7 @@ class Observer:
 class Processor(PeriodicOutputs, DatumOutputs):
     def __init__(self, settings: ProcessorSettings, recorder=None, live: LiveState | None = None,
                  alarms: AlarmEvaluator | None = None, start_mono_ns: int | None = None,
-                 datum: DatumStore | None = None, feed=None, archive=None, telemetry=None):
+                 datum: DatumStore | None = None, feed=None, archive=None, telemetry=None, decoder=None):
         self.s = settings
         self.rec = recorder
         self.archive = archive  # firmware_host.archive.Uploader (its status()), or None
@@ -169,7 +169,9 @@ class Processor(PeriodicOutputs, DatumOutputs):
         # the count's byte and the STOP: 10 clocks of the bus
         self.sample_clock = SampleClock(settings.odr_hz, self.clock,
                                         count_latch_lead_ns=int(round(10 * NS / settings.i2c_clock_hz)))
-        self.decoder = StreamDecoder(leap_s=settings.leap_s)
+        # the receiver's decoder: a StreamDecoder (or one with its feed and counters: replay's
+        # drivers.gnss.decode.ReadAheadDecoder over the recorded reads)
+        self.decoder = decoder if decoder is not None else StreamDecoder(leap_s=settings.leap_s)
         self.merger = StreamMerger(int(settings.merge_delay_s * NS))
         self.fuser = OnlineFuser(settings.fusion, causal=False, keep_innovations=2000)
         from fusion.passes import warm_up

@@ -20,7 +20,7 @@ from typing import Sequence
 from drivers.types import FixType, GnssFix, LeapSeconds, RawBytes, TimePulse
 from timesync.gpstime import DEFAULT_LEAP_S, NS_PER_S, WEEK_NS, gps_ns_from_utc
 
-from .framer import DecoderCounters, Frame, Framer
+from .framer import COUNTER_NAMES, DecoderCounters, Frame, Framer
 from .ubx_layout import layouts_for
 
 log = logging.getLogger(__name__)
@@ -76,6 +76,26 @@ def _float_or_none(v) -> float | None:
         return float(v)
     except (TypeError, ValueError):
         return None
+
+
+_BYTES_IN, _FRAMES_UBX, _UNKNOWN = (COUNTER_NAMES.index(k) for k in ("bytes_in", "frames_ubx", "unknown_messages"))
+
+
+def _counted_after(c: DecoderCounters, at: tuple, end: int, frames: int, unknown: int,
+                   counted: list[tuple[int, ...]]) -> tuple:
+    """``counted`` += the counters after one read of a run that ``Framer.whole_reads`` framed (and
+    counted) at once: its own counts as they stand, the framer's three up to this read's end.
+    ``at``: (the run's first byte, the framer's three counts before it, the frames and unknown
+    messages of the run's reads so far); returns it with this read's added."""
+    start, bytes0, frames0, unknown0, frames_so_far, unknown_so_far = at
+    frames_so_far += frames
+    unknown_so_far += unknown
+    v = list(c.values())
+    v[_BYTES_IN] = bytes0 + end - start
+    v[_FRAMES_UBX] = frames0 + frames_so_far
+    v[_UNKNOWN] = unknown0 + unknown_so_far
+    counted.append(tuple(v))
+    return start, bytes0, frames0, unknown0, frames_so_far, unknown_so_far
 
 
 class StreamDecoder:
@@ -142,18 +162,24 @@ class StreamDecoder:
             self._reset_framer()
         return out
 
-    def feed_reads(self, data: bytes, ends: Sequence[int], t_mono_ns: Sequence[int]) -> list[tuple[list, int]]:
+    def feed_reads(self, data: bytes, ends: Sequence[int], t_mono_ns: Sequence[int],
+                   counted: list[tuple[int, ...]] | None = None) -> list[tuple[list, int]]:
         """Consecutive reads at once (a re-processing run's block of them): read ``k`` is
         ``data[ends[k - 1]:ends[k]]`` (read 0 from 0), read at ``t_mono_ns[k]``. Per read, the
         values :meth:`feed` gives it and how many of the counted bad frames (bad checksum,
         bad length, cut short) its bytes added: the same values, counts and state as
         :meth:`feed` read by read. Runs of reads that hold only whole frames of the epoch
-        layouts are framed together (``Framer.whole_reads``), the others go to :meth:`feed`."""
+        layouts are framed together (``Framer.whole_reads``), the others go to :meth:`feed`.
+        ``counted`` (a list) gets :attr:`counters` as they stand after each read
+        (``DecoderCounters.values``), as feeding the reads one by one leaves them, though the
+        framer counts a run of whole reads at once."""
         out: list[tuple[list, int]] = []
         c = self.counters
         k, n = 0, len(ends)
         while k < n:
-            for frames in self.framer.whole_reads(data, ends, t_mono_ns, k):
+            unknown: list[int] | None = None if counted is None else []
+            at = (ends[k - 1] if k else 0, c.bytes_in, c.frames_ubx, c.unknown_messages, 0, 0)
+            for r, frames in enumerate(self.framer.whole_reads(data, ends, t_mono_ns, k, unknown)):
                 vals: list = []
                 t = int(t_mono_ns[k])
                 if self.emit_raw and ends[k] > (ends[k - 1] if k else 0):
@@ -166,11 +192,15 @@ class StreamDecoder:
                     c.parse_errors += 1
                     self._reset_framer()
                 out.append((vals, 0))
+                if counted is not None:
+                    at = _counted_after(c, at, ends[k], len(frames), unknown[r], counted)
                 k += 1
             if k < n:
                 bad0 = c.bad_checksum + c.bad_length + c.truncated
                 vals = self.feed(data[ends[k - 1] if k else 0:ends[k]], t_mono_ns[k])
                 out.append((vals, c.bad_checksum + c.bad_length + c.truncated - bad0))
+                if counted is not None:
+                    counted.append(c.values())
                 k += 1
         return out
 
@@ -386,6 +416,59 @@ class StreamDecoder:
                        else (float(gst.stdLat) ** 2 + float(gst.stdLong) ** 2) ** 0.5),
             num_sats=int(gga.numSV) if gga.numSV != "" else None,
             correction_age_s=_float_or_none(gga.diffAge), source=src))
+
+
+class ReadAheadDecoder:
+    """A :class:`StreamDecoder` over reads known in advance (a recording's, replayed), decoded
+    ``block`` reads at a time (:meth:`StreamDecoder.feed_reads`: ~half the CPU of feeding them
+    one by one, 0.12 against 0.23 s for a 600 s recording's 5960 reads), handed on read by read.
+
+    ``feed(data, t_mono_ns)`` takes the reads in their order and gives each the values
+    ``decoder.feed`` gives it; :attr:`counters` are the decoder's as they stood after the last
+    read handed on (not after the block decoded ahead). ``reads``: the [(t_mono_ns, bytes)] to
+    come, in order. A read out of that order is a ValueError (the decoder is ahead of it)."""
+
+    def __init__(self, decoder: StreamDecoder, reads: Sequence[tuple[int, bytes]], block: int = 256):
+        if block < 1:
+            raise ValueError(f"ReadAheadDecoder: block must be >= 1 reads (got {block})")
+        self.decoder = decoder
+        self._reads = reads
+        self._block = int(block)
+        self._next = 0  # the first read not decoded yet
+        self._ready: list[tuple[list, tuple[int, ...]]] = []  # the block decoded: values, counters after
+        self._at = 0  # the next of _ready to hand on
+        self._counted = decoder.counters.values()
+
+    @property
+    def counters(self) -> DecoderCounters:
+        return DecoderCounters(*self._counted)
+
+    def feed(self, data: bytes, t_mono_ns: int) -> list:
+        if self._at == len(self._ready):
+            self._decode_block()
+        i = self._next - len(self._ready) + self._at
+        t, expected = self._reads[i]
+        if t != t_mono_ns or (data is not expected and data != expected):
+            raise ValueError(f"ReadAheadDecoder: read {i} at {t_mono_ns} ns is not the read decoded for it "
+                             f"(at {t} ns): the reads must come in the order given")
+        vals, self._counted = self._ready[self._at]
+        self._at += 1
+        return vals
+
+    def _decode_block(self) -> None:
+        part = self._reads[self._next:self._next + self._block]
+        if not part:
+            raise ValueError(f"ReadAheadDecoder: a read past the {len(self._reads)} given")
+        ends, t_mono, at = [], [], 0
+        for t, d in part:
+            at += len(d)
+            ends.append(at)
+            t_mono.append(t)
+        counted: list[tuple[int, ...]] = []
+        vals = self.decoder.feed_reads(b"".join(d for _t, d in part), ends, t_mono, counted)
+        self._ready = [(v, c) for (v, _bad), c in zip(vals, counted)]
+        self._at = 0
+        self._next += len(part)
 
 
 def decode_bytes(data: bytes, chunk: int = 4096, t_mono_ns: int = 0,

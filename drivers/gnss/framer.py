@@ -19,7 +19,8 @@ from __future__ import annotations
 import logging
 import re
 import struct
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
+from operator import attrgetter
 from typing import Iterator, NamedTuple, Sequence
 
 from pynmeagps import NMEAReader
@@ -75,6 +76,15 @@ class DecoderCounters:
 
     def as_dict(self) -> dict[str, int]:
         return asdict(self)
+
+    def values(self) -> tuple[int, ...]:
+        """The counts in field order (``DecoderCounters(*values)`` is this state again): a
+        snapshot in ~0.3 us, where ``as_dict`` takes ~10."""
+        return _COUNTER_VALUES(self)
+
+
+COUNTER_NAMES = tuple(f.name for f in fields(DecoderCounters))
+_COUNTER_VALUES = attrgetter(*COUNTER_NAMES)
 
 
 class Frame(NamedTuple):
@@ -222,7 +232,7 @@ class Framer:
         return frames
 
     def whole_reads(self, data: bytes, ends: Sequence[int], t_mono_ns: Sequence[int],
-                    first: int = 0) -> list[list[Frame]]:
+                    first: int = 0, unknown_per_read: list[int] | None = None) -> list[list[Frame]]:
         """Consecutive reads framed at once, from read ``first`` on: read ``k`` is
         ``data[ends[k - 1]:ends[k]]`` (read 0 from 0), read at ``t_mono_ns[k]``. Each read's
         frames, for as many reads as hold only whole UBX frames that :meth:`_whole_ubx` takes
@@ -231,7 +241,9 @@ class Framer:
         The same frames, counts and state as feeding those reads one by one (which, with
         the buffer empty, is what ``_whole_ubx`` does with such a read), with the checksums of
         all their frames in one numpy pass (:func:`~.ubx_layout.checksums_ok`). [] with
-        bytes in the buffer or a rejected span reaching past it."""
+        bytes in the buffer or a rejected span reaching past it. The counts are added for all
+        the reads at once; ``unknown_per_read`` (a list) gets each read's unknown messages, so
+        that a caller can tell the counts after each read."""
         if self._buf or self._base < self._reject_end or self.msgmode != GET or not self.layouts:
             return []
         layouts, only, head = self._by_id, self.ubx_only, _UBX_HEAD.unpack_from
@@ -302,6 +314,8 @@ class Framer:
             out.append(frames)
             frames = []
             unknown += u
+            if unknown_per_read is not None:
+                unknown_per_read.append(u)
         if out:
             used = ends[first + len(out) - 1] - start
             self.counters.bytes_in += used

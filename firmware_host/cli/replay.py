@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drivers.gnss.decode import ReadAheadDecoder, StreamDecoder
 from drivers.types import AccelBatch, Edge, RawBytes
 from fusion.config import FusionConfig
 from fusion.model import SENSOR_MODELS
@@ -237,6 +238,19 @@ def recorded_flush(meta: dict) -> dict:
     return {"flush_s": flush_s} if 0 < flush_s < math.inf else {}
 
 
+def read_ahead_decoder(items: list, settings: ProcessorSettings) -> ReadAheadDecoder | None:
+    """The processor's receiver decoder over the recording's receiver reads, decoded a block at a
+    time (the values and counters read by read as the box's decoder had them), or None (the
+    processor's own) where a read is a per-read message (recordings before the batches)."""
+    reads = []
+    for _t, topic, d, _l in items:
+        if topic == "/gnss/raw":
+            if type(d) is not tuple:
+                return None
+            reads.append((d[0], d[1]))
+    return ReadAheadDecoder(StreamDecoder(leap_s=settings.leap_s), reads)
+
+
 def replay_exact(paths: list[str], out: Path, settings: ProcessorSettings, reports: list[FileReport], *,
                  progress: bool = False) -> int:
     """The live processor over the raw channels of ``paths`` into ``out``; the raw messages replayed.
@@ -270,7 +284,7 @@ def _replay_exact(paths: list[str], out: Path, settings: ProcessorSettings, repo
                                       # chunks paced by the recording's time, not this host's: the same
                                       # file however fast the replay runs (the host clock cut chunks by load)
                                       clock=lambda: last_log[0], **recorded_flush(meta))
-    proc = Processor(settings, rec, datum=DatumStore(None, datum))
+    proc = Processor(settings, rec, datum=DatumStore(None, datum), decoder=read_ahead_decoder(items, settings))
     n = len(items)
     try:
         for k, (t_mono, topic, d, log_ns) in enumerate(items):

@@ -17,7 +17,7 @@ import pytest
 from pyubx2 import UBXMessage, UBXReader
 
 from drivers.gnss.decode import StreamDecoder, decode_bytes
-from drivers.gnss.framer import Framer, strip_gpsd_header
+from drivers.gnss.framer import DecoderCounters, Framer, strip_gpsd_header
 from drivers.types import FixType, GnssFix, LeapSeconds, RawBytes, TimePulse
 from timesync.gpstime import gps_to_unix_ns
 
@@ -438,6 +438,46 @@ def test_reads_decoded_at_once_give_what_they_give_one_by_one(name, epochs_only)
         assert got == want, (name, aligned)
         assert many.flush() == want_end
         assert many.counters == one.counters, (name, aligned)
+
+
+@pytest.mark.parametrize("name", CAPTURES)
+def test_the_counters_after_each_read_of_a_block_are_those_fed_one_by_one(name):
+    """feed_reads' ``counted``: the counters as they stand after each read, though a run of whole
+    reads is framed (and counted) at once; and the read-ahead decoder replay uses hands on each
+    read's values with the counters as they were after it."""
+    from drivers.gnss.decode import ReadAheadDecoder
+
+    rng = random.Random(name + "counted")
+    reads = _reads_of(load(name), rng, True) + _reads_of(load(name), rng, False)
+    one = StreamDecoder()
+    want_vals, want_counts = [], []
+    for t, chunk in enumerate(reads):
+        want_vals.append(one.feed(chunk, t))
+        want_counts.append(one.counters.values())
+    many, got = StreamDecoder(), []
+    for lo in range(0, len(reads), 37):
+        block = reads[lo:lo + 37]
+        ends = [sum(map(len, block[:j + 1])) for j in range(len(block))]
+        many.feed_reads(b"".join(block), ends, list(range(lo, lo + len(block))), got)
+    assert got == want_counts
+    assert len(set(got)) > 1  # (the counts move)
+    ahead = ReadAheadDecoder(StreamDecoder(), list(enumerate(reads)), block=29)
+    for t, chunk in enumerate(reads):
+        assert ahead.feed(chunk, t) == want_vals[t]
+        assert ahead.counters == DecoderCounters(*want_counts[t])
+    with pytest.raises(ValueError, match="past the"):
+        ahead.feed(b"", len(reads))
+
+
+def test_the_read_ahead_decoder_refuses_a_read_out_of_its_order():
+    from drivers.gnss.decode import ReadAheadDecoder
+
+    reads = [(10, b"$GPGGA"), (20, b",1,2")]
+    ahead = ReadAheadDecoder(StreamDecoder(), reads)
+    with pytest.raises(ValueError, match="not the read decoded for it"):
+        ahead.feed(b",1,2", 20)
+    with pytest.raises(ValueError, match="block"):
+        ReadAheadDecoder(StreamDecoder(), reads, block=0)
 
 
 def test_checksums_at_once_are_pyubx2s():
