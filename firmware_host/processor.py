@@ -240,6 +240,7 @@ class Processor(PeriodicOutputs, DatumOutputs):
         self.first_fused_t_gps_ns: int | None = None
         self._held: list[_Run] = []  # accelerometer runs not yet pushed
         self._accel_out: list[_Run] = []  # for /imu/accel, not yet written
+        self._accel_out_ordered = True  # whether those runs follow each other in time
 
     @property
     def account_cpu(self) -> bool:
@@ -337,6 +338,8 @@ class Processor(PeriodicOutputs, DatumOutputs):
     def _record_accel(self, t_gps_ns: np.ndarray, accel3: np.ndarray) -> None:
         if self.rec is None:
             return
+        if self._accel_out and t_gps_ns[0] <= self._accel_out[-1].t_gps_ns[-1]:
+            self._accel_out_ordered = False  # (a refit moved the phase back: _write_accel's plain way)
         self._accel_out.append(_Run(t_gps_ns, accel3))
         f = self.s.fusion
         hold_ns = (f.lag_s + f.block_s + self.s.merge_delay_s + self.record_accel_hold_s) * NS
@@ -348,14 +351,34 @@ class Processor(PeriodicOutputs, DatumOutputs):
         (the last sample of the fused run about to be recorded), or all."""
         if not self._accel_out:
             return
-        t, a = _joined(self._accel_out)
+        if upto_t_gps_ns is not None and self._accel_out_ordered:
+            # the held runs in time order (each a read's, each increasing): the samples up to the
+            # time are the runs that end by it and the head of the next, joined alone; the rest
+            # stay as they are, not copied again at every run (~2 s of samples held, ~12 written)
+            runs, i = self._accel_out, 0
+            while i < len(runs) and runs[i].t_gps_ns[-1] <= upto_t_gps_ns:
+                i += 1
+            k = int(runs[i].t_gps_ns.searchsorted(upto_t_gps_ns, side="right")) if i < len(runs) else 0
+            if i == 0 and k == 0:
+                return
+            taken = runs[:i]
+            if k:
+                r = runs[i]
+                taken.append(_Run(r.t_gps_ns[:k], r.values[:k]))
+                runs[i] = _Run(r.t_gps_ns[k:], r.values[k:])
+            del runs[:i]
+            t, a = _joined(taken)
+        else:
+            t, a = _joined(self._accel_out)
         if upto_t_gps_ns is None:
             self._accel_out = []
-        else:
+            self._accel_out_ordered = True
+        elif not self._accel_out_ordered:
             k = int(t.searchsorted(upto_t_gps_ns, side="right"))
             if k == 0:
                 return
             self._accel_out = [_Run(t[k:], a[k:])] if k < len(t) else []
+            self._accel_out_ordered = not self._accel_out
             t, a = t[:k], a[:k]
         f = self.s.fusion
         # (the ufunc's reduce is .any(axis=1) without numpy's Python wrapper around it)

@@ -225,6 +225,48 @@ def test_samples_at_full_scale_are_marked_on_imu_accel_and_counted_for_health():
     assert h["clipped_samples"] == 2
 
 
+def test_imu_accel_writes_the_held_samples_up_to_each_fused_run_in_order():
+    """_write_accel(upto) writes the held samples up to that time, in the order held, however the
+    runs are cut; runs that overlap (the sample clock moved its phase back) are searched as one."""
+    from firmware_host.config import default
+    from firmware_host.processor import Processor, ProcessorSettings
+
+    class Sink:
+        def __init__(self):
+            self.msgs = []
+
+        def write(self, topic, t, payload):
+            self.msgs.append((topic, t, payload))
+
+    def written(runs, uptos):
+        sink = Sink()
+        p = Processor(ProcessorSettings.from_config(default()), recorder=sink)
+        for t, a in runs:
+            p._record_accel(t, a)
+        for u in uptos:
+            p._write_accel(u)
+        p._write_accel()
+        return [(t, pl["t_gps_ns"], pl["accel_z_lsb"]) for topic, t, pl in sink.msgs if topic == "/imu/accel"]
+
+    step = NS // 125
+    t = 1_000 * NS + np.arange(60, dtype=np.int64) * step
+    a = (np.tile([0, 0, 256000], (60, 1)) + np.arange(60)[:, None]) * schemas.ACCEL_LSB_MPS2  # whole LSBs
+    cuts = [0, 12, 13, 30, 41, 60]
+    runs = [(t[i:j], a[i:j]) for i, j in zip(cuts, cuts[1:])]
+    uptos = [int(t[5]), int(t[5]), int(t[12]) - 1, int(t[29]), int(t[40]) + 1, int(t[45])]
+    one = written([(t, a)], uptos)
+    assert written(runs, uptos) == one
+    assert [len(x[1]) for x in one] == [6, 6, 18, 11, 5, 14]  # (the second call at t[5]: nothing new)
+    assert [v for x in one for v in x[1]] == t.tolist()
+    # a run that starts before the last one ended: the runs searched as one array, as held
+    late = [(t[:30], a[:30]), (t[25:45] - step // 2, a[25:45]), (t[45:], a[45:])]
+    joined = np.concatenate([r[0] for r in late]), np.concatenate([r[1] for r in late])
+    got = written(late, uptos)
+    assert [v for x in got for v in x[1]] == joined[0].tolist()
+    k = [int(joined[0].searchsorted(u, side="right")) for u in uptos]
+    assert [len(x[1]) for x in got][:3] == [k[0], k[2] - k[0], k[3] - k[2]]
+
+
 def test_imu_accel_is_written_with_the_fused_run_of_its_samples(scored):
     """Once the fused stream flows, each /fusion/state record (the runs of a chunk) is preceded
     in the file by the /imu/accel record of the same samples (the same time array, in the same chunk: zstd
