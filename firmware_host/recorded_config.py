@@ -1,5 +1,6 @@
-"""What a recording says of the box that recorded it: its ``config`` metadata record, read here
-and nowhere else.
+"""What a recording says of the box that recorded it: its ``config`` metadata record, and the
+recorder's own record about itself (``midspan``: leap seconds, chunk period), read here and
+nowhere else.
 
 Two forms exist. ``midspan run`` (and ``simulate``) record the flat configuration: every key
 (``accel.part``, ``box.id``) with a JSON value. Older files and hand-made ones give short keys
@@ -18,6 +19,7 @@ import json
 from typing import Any, Callable
 
 from .errors import ConfigError
+from .recorder_metadata import OWN
 
 # the flat keys of `midspan run` the older files gave under a short name
 SHORT_KEYS = {"accel.part": "part", "accel.odr_hz": "odr_hz", "accel.range_g": "range_g"}
@@ -26,11 +28,11 @@ SHORT_KEYS = {"accel.part": "part", "accel.odr_hz": "odr_hz", "accel.range_g": "
 class DamagedRecord(ConfigError):
     """A key of the recording's configuration metadata is present but unreadable."""
 
-    def __init__(self, key: str, text: Any, why: str) -> None:
+    def __init__(self, key: str, text: Any, why: str, record: str = "configuration metadata") -> None:
         self.key = key
         shown = str(text)
         shown = shown if len(shown) <= 40 else shown[:37] + "..."
-        super().__init__(f"the recording's configuration metadata has an unreadable {key!r} ({shown!r}: {why})")
+        super().__init__(f"the recording's {record} has an unreadable {key!r} ({shown!r}: {why})")
 
 
 def _number(v: Any) -> float:
@@ -45,6 +47,12 @@ def _text(v: Any) -> str:
     return v
 
 
+def _integer(v: Any) -> int:
+    if _number(v) != int(v):
+        raise ValueError("not a whole number")
+    return int(v)
+
+
 def _part(v: Any) -> str:
     from drivers.accel import PARTS
 
@@ -55,6 +63,7 @@ def _part(v: Any) -> str:
 
 NUMBER: Callable[[Any], float] = _number
 TEXT: Callable[[Any], str] = _text
+INTEGER: Callable[[Any], int] = _integer
 PART: Callable[[Any], str] = _part  # an accelerometer part the drivers have
 
 
@@ -84,3 +93,16 @@ def recorded(meta: dict, key: str, kind: Callable[[Any], Any]) -> Any:
         return kind(value)
     except (TypeError, ValueError) as exc:
         raise DamagedRecord(key, text, f"{exc}") from None
+
+
+def recorded_own(meta: dict, key: str, kind: Callable[[Any], Any] = NUMBER) -> Any:
+    """A value of the recorder's own record (``midspan``: ``leap_s``, ``flush_s``, plain text) as
+    ``kind``; None if absent. Raises :class:`DamagedRecord`."""
+    text = (meta.get(OWN) or {}).get(key)
+    if text is None:
+        return None
+    try:
+        return kind(float(text)) if kind in (NUMBER, INTEGER) else kind(text)
+    except (TypeError, ValueError) as exc:
+        why = "not a number" if "could not convert" in str(exc) else str(exc)
+        raise DamagedRecord(f"{OWN}.{key}", text, why, record="recorder's own metadata") from None

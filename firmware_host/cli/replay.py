@@ -36,7 +36,6 @@ from ..errors import ConfigError, MidspanError
 from ..datum import DatumStore
 from ..mcap_read import FileReport, RecordedBatch, expand_paths, iter_messages, metadata_records, read_metadata
 from ..processor import Processor, ProcessorSettings
-from ..recorder_metadata import OWN
 from . import args as kinds
 
 RAW_TOPICS = ("/imu/raw", "/gnss/raw", "/pps", "/imu/drdy")
@@ -231,11 +230,13 @@ def recorded_flush(meta: dict) -> dict:
     say (the recorder's own default, 1 s). The box's period rather than the recorder's default: half
     the chunks and batches, each with its fixed cost (the recorder fed a 600 s replay's writes at
     125 Hz: 0.43 CPU s against 0.53), and a file 9 % smaller; the messages read back are the same."""
+    from ..recorded_config import DamagedRecord, recorded_own
+
     try:
-        flush_s = float((meta.get(OWN) or {}).get("flush_s", ""))
-    except (TypeError, ValueError):
+        flush_s = recorded_own(meta, "flush_s")
+    except DamagedRecord:  # (only the chunking is at stake: the recorder's default, as with none)
         return {}
-    return {"flush_s": flush_s} if 0 < flush_s < math.inf else {}
+    return {"flush_s": flush_s} if flush_s is not None and 0 < flush_s < math.inf else {}
 
 
 def read_ahead_decoder(items: list, settings: ProcessorSettings) -> ReadAheadDecoder | None:

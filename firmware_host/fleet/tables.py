@@ -22,7 +22,7 @@ import pyarrow.compute as pc
 from timesync.gpstime import DEFAULT_LEAP_S, GPS_EPOCH_UNIX_S, NS_PER_S
 
 from ..mcap_read import iter_messages, read_metadata
-from ..recorded_config import TEXT, DamagedRecord, recorded
+from ..recorded_config import INTEGER, TEXT, DamagedRecord, recorded, recorded_own
 
 STATE_FIELDS = ("height_m", "sigma_m", "dynamic_m", "vel_mps", "long_period_m", "long_period_deflection_m",
                 "bias_mps2", "scale")
@@ -49,12 +49,12 @@ def recording_info(path: str, fallback_box: str = "") -> RecordingInfo:
     except DamagedRecord as exc:
         box = None
         said.append(f"{exc}: the box is taken as {fallback_box or 'unknown'!r}")
-    text = (meta.get("midspan") or {}).get("leap_s")
     try:
-        leap = DEFAULT_LEAP_S if text is None else int(text)
-    except ValueError:
+        leap = recorded_own(meta, "leap_s", INTEGER)
+        leap = DEFAULT_LEAP_S if leap is None else leap
+    except DamagedRecord as exc:
         leap = DEFAULT_LEAP_S
-        said.append(f"the recording's leap_s {text!r} is unreadable: {DEFAULT_LEAP_S} s is used")
+        said.append(f"{exc}: {DEFAULT_LEAP_S} s is used")
     return RecordingInfo(str(box or fallback_box or "unknown"), leap, tuple(said))
 
 

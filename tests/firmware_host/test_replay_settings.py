@@ -108,3 +108,15 @@ def test_the_replay_is_chunked_at_the_recorded_flush_period():
     for meta in ({}, {"midspan": {}}, {"midspan": {"flush_s": "soon"}}, {"midspan": {"flush_s": "0"}},
                  {"midspan": {"flush_s": "nan"}}, {"midspan": {"flush_s": "inf"}}):
         assert recorded_flush(meta) == {}, meta
+
+
+def test_the_recorders_own_record_is_read_by_the_same_reader():
+    from firmware_host.cli.replay import recorded_flush
+    from firmware_host.recorded_config import INTEGER, DamagedRecord, recorded_own
+
+    own = {"midspan": {"leap_s": "18", "flush_s": "2.0"}}
+    assert recorded_own(own, "leap_s", INTEGER) == 18 and recorded_own(own, "flush_s") == 2.0
+    assert recorded_own({}, "leap_s", INTEGER) is None
+    with pytest.raises(DamagedRecord, match=r"recorder's own metadata has an unreadable 'midspan.leap_s' \('18.5'"):
+        recorded_own({"midspan": {"leap_s": "18.5"}}, "leap_s", INTEGER)
+    assert recorded_flush({"midspan": {"flush_s": "two"}}) == {}  # the recorder's default
