@@ -16,6 +16,7 @@ another ``--config`` (or ``--lag-s``) it is re-processed.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import shutil
 import sys
@@ -24,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drivers.gnss.decode import ReadAheadDecoder, StreamDecoder
 from drivers.types import AccelBatch, Edge, RawBytes
 from fusion.config import FusionConfig
 from fusion.model import SENSOR_MODELS
@@ -53,41 +55,56 @@ def add_parser(sub) -> None:
 
 
 def settings_from_metadata(meta: dict) -> ProcessorSettings:
+    """The processor settings the recording states (``recorded_config``): the whole flat
+    configuration of `midspan run`, validated as a file would be, or the older short keys with the
+    settings' own defaults for the rest. A damaged or missing value is refused, naming the key."""
+    from fusion.clipping import range_mps2
+
+    from ..recorded_config import NUMBER, PART, recorded
+
     cfg = meta.get("config") or {}
-    if "accel.odr_hz" in cfg:  # recorded by `midspan run`: the flat configuration, JSON values
-        import json
-
-        from ..config import _nest, validate
-
-        flat = {}
-        for k, v in cfg.items():
-            if k.startswith("_"):
-                continue
-            try:
-                flat[k] = json.loads(v)
-            except (TypeError, ValueError) as exc:  # a damaged file: say which key, not a traceback
-                raise ConfigError(f"the recording's configuration metadata has an unreadable value for "
-                                  f"{k!r} ({exc}); give --config FILE") from None
-        return ProcessorSettings.from_config(validate(_nest(flat), "recorded configuration"))
     try:
-        # what the recording says, the settings' own defaults for the rest
-        given = {k: conv(cfg[k]) for k, conv in (("part", str), ("merge_delay_s", float), ("leap_s", int),
+        if "accel.odr_hz" in cfg:  # recorded by `midspan run`: the flat configuration, JSON values
+            from ..config import _nest, validate
+
+            flat = {k: recorded(meta, k, lambda v: v) for k in cfg if not k.startswith("_")}
+            return ProcessorSettings.from_config(validate(_nest(flat), "recorded configuration"))
+        odr_hz = recorded(meta, "accel.odr_hz", NUMBER)
+        if odr_hz is None:
+            raise ConfigError("the recording's configuration metadata is incomplete (no accel.odr_hz)")
+        given = {k: conv(cfg[k]) for k, conv in (("merge_delay_s", float), ("leap_s", int),
                                                   ("i2c_clock_hz", float)) if k in cfg}
+        part = recorded(meta, "accel.part", PART)
+        if part is not None:
+            given["part"] = part
+        range_g = recorded(meta, "accel.range_g", NUMBER)
         return ProcessorSettings(
-            odr_hz=float(cfg["odr_hz"]),
-            fusion=FusionConfig(sensor=SENSOR_MODELS[cfg.get("fusion_profile", "adxl355")]), **given)
+            odr_hz=odr_hz, **given,
+            fusion=FusionConfig(sensor=SENSOR_MODELS[cfg.get("fusion_profile", "adxl355")],
+                                accel_range_mps2=range_mps2(range_g)))
+    except ConfigError as exc:
+        raise ConfigError(f"{exc}; give --config FILE") from None
     except (KeyError, ValueError) as exc:
-        raise ConfigError(f"the recording's configuration metadata is incomplete ({exc}); "
+        raise ConfigError(f"the recording's configuration metadata is incomplete or damaged ({exc}); "
                           "give --config FILE") from None
 
 
 def scale_mps2_per_lsb(part: str, range_g: float) -> float:
-    """m/s^2 per count, from the drivers' register maps (the FIFO counts are lossless)."""
+    """m/s^2 per count, from the drivers' register maps (the FIFO counts are lossless); a part or
+    range the drivers do not have is refused (a recording that states one is damaged)."""
     from drivers.accel import regmap
 
     if part == "adxl355":
-        return regmap.G0_MPS2 / regmap.ADXL355_LSB_PER_G[int(range_g)]
-    return regmap.G0_MPS2 / regmap.ADXL345_FULL_RES_LSB_PER_G
+        lsb = regmap.ADXL355_LSB_PER_G.get(range_g)
+        if lsb is None:
+            raise ConfigError(f"the recording's accelerometer range {range_g:g} g is not one of the adxl355's "
+                              f"({', '.join(f'{r:g}' for r in sorted(regmap.ADXL355_LSB_PER_G))} g)")
+        return regmap.G0_MPS2 / lsb
+    if part == "adxl345":
+        return regmap.G0_MPS2 / regmap.ADXL345_FULL_RES_LSB_PER_G
+    from drivers.accel import PARTS
+
+    raise ConfigError(f"the recording's accelerometer part {part!r} is not one the drivers read ({', '.join(PARTS)})")
 
 
 def raw_items(paths: list[str], reports: list[FileReport]):
@@ -207,6 +224,34 @@ def one_box(paths: list[str]) -> None:
                            "(fleet reprocess takes many boxes)")
 
 
+def recorded_flush(meta: dict) -> dict:
+    """The chunk period the box recorded with, as the replay recorder's ``flush_s`` (the recording's
+    ``midspan`` record: its ``recorder.flush_s``, 2 s by default); none where the recording does not
+    say (the recorder's own default, 1 s). The box's period rather than the recorder's default: half
+    the chunks and batches, each with its fixed cost (the recorder fed a 600 s replay's writes at
+    125 Hz: 0.43 CPU s against 0.53), and a file 9 % smaller; the messages read back are the same."""
+    from ..recorded_config import DamagedRecord, recorded_own
+
+    try:
+        flush_s = recorded_own(meta, "flush_s")
+    except DamagedRecord:  # (only the chunking is at stake: the recorder's default, as with none)
+        return {}
+    return {"flush_s": flush_s} if flush_s is not None and 0 < flush_s < math.inf else {}
+
+
+def read_ahead_decoder(items: list, settings: ProcessorSettings) -> ReadAheadDecoder | None:
+    """The processor's receiver decoder over the recording's receiver reads, decoded a block at a
+    time (the values and counters read by read as the box's decoder had them), or None (the
+    processor's own) where a read is a per-read message (recordings before the batches)."""
+    reads = []
+    for _t, topic, d, _l in items:
+        if topic == "/gnss/raw":
+            if type(d) is not tuple:
+                return None
+            reads.append((d[0], d[1]))
+    return ReadAheadDecoder(StreamDecoder(leap_s=settings.leap_s), reads)
+
+
 def replay_exact(paths: list[str], out: Path, settings: ProcessorSettings, reports: list[FileReport], *,
                  progress: bool = False) -> int:
     """The live processor over the raw channels of ``paths`` into ``out``; the raw messages replayed.
@@ -239,8 +284,8 @@ def _replay_exact(paths: list[str], out: Path, settings: ProcessorSettings, repo
     tmp, rec, datum = replay_recorder(out, paths, records, {}, leap_s=leap, utc_clock=lambda: last_log[0],
                                       # chunks paced by the recording's time, not this host's: the same
                                       # file however fast the replay runs (the host clock cut chunks by load)
-                                      clock=lambda: last_log[0])
-    proc = Processor(settings, rec, datum=DatumStore(None, datum))
+                                      clock=lambda: last_log[0], **recorded_flush(meta))
+    proc = Processor(settings, rec, datum=DatumStore(None, datum), decoder=read_ahead_decoder(items, settings))
     n = len(items)
     try:
         for k, (t_mono, topic, d, log_ns) in enumerate(items):
