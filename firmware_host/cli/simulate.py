@@ -165,7 +165,10 @@ def main(args) -> int:
             print(file=sys.stderr)
         print_summary(summary, box.rec)
     if args.summary_json:
-        Path(args.summary_json).write_text(json.dumps(summary, indent=2) + "\n")
+        from ..atomic_write import write_bytes_atomic
+
+        # whole or not at all: a failed write (a full disk) leaves the previous summary, not half of one
+        write_bytes_atomic(args.summary_json, (json.dumps(summary, indent=2) + "\n").encode())
     # a signal is a clean stop, as for `midspan run` under systemd; a recorder still failed
     # at the end is not (the same rule as `midspan run`)
     h = box.rec.health()
