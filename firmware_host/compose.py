@@ -199,7 +199,12 @@ def build_box(cfg, backend, *, live: bool = True, modbus: bool = True, web: bool
 
     clock = backend.clock_ns
     utc_clock = backend.utc_clock or time.time_ns  # the real backend: the system's UTC
-    datum = store_from_config(cfg, utc_clock())
+    # a datum file that cannot be read does not stop the box: it records, with no datum in force
+    # (the datum device says why in /health) until the file is mended or cleared
+    datum = store_from_config(cfg, utc_clock(), open_unreadable=True)
+    if datum.unreadable:
+        log.warning("%s; recording without a datum until it is mended or cleared (midspan datum clear)",
+                    datum.unreadable)
     archive = make_archive(cfg, backend) if recorder is None else None
     rec = recorder if recorder is not None else make_recorder(cfg, backend, datum.current(), archive)
     state = LiveState() if live else None

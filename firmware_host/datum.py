@@ -146,17 +146,27 @@ class DatumStore:
     """Thread-safe holder of the datum in force, persisted to ``path`` (or not, if None).
 
     ``initial`` is the configuration's datum, in force while no file exists.
-    A corrupt file is an error naming the file, not a silent fall back.
+    A corrupt file is an error naming the file, not a silent fall back; with ``open_unreadable``
+    (the running box) a file that cannot be read at the start leaves no datum in force (neither
+    the configuration's nor a learned one: the file's, once mended, is the operator's), and
+    ``unreadable`` says why until the file reads (:meth:`reload_if_changed`).
     """
 
-    def __init__(self, path: str | os.PathLike | None = None, initial: Datum | None = None) -> None:
+    def __init__(self, path: str | os.PathLike | None = None, initial: Datum | None = None, *,
+                 open_unreadable: bool = False) -> None:
         self._lock = threading.Lock()
         self.path = Path(path) if path is not None else None
         self.initial = initial
         self._stat: tuple | None = None
         self._current = initial
+        self.unreadable = ""  # why the file could not be read when the store opened; "" once it reads
         if self.path is not None:
-            self._current = self._read()
+            try:
+                self._current = self._read()
+            except DatumError as exc:
+                if not open_unreadable:
+                    raise
+                self._current, self.unreadable = None, str(exc)
 
     def _file_stat(self) -> tuple | None:
         try:
@@ -191,6 +201,7 @@ class DatumStore:
             if self.path is not None:
                 _write_json_atomically(self.path, datum.as_dict())
                 self._stat = self._file_stat()
+                self.unreadable = ""
             self._current = datum
             return datum
 
@@ -210,6 +221,7 @@ class DatumStore:
                 except FileNotFoundError:
                     pass
                 self._stat = None
+                self.unreadable = ""
             self._current = self.initial
             return self._current
 
@@ -222,10 +234,11 @@ class DatumStore:
         if self.path is None:
             return False
         with self._lock:
-            if self._file_stat() == self._stat:
+            if self._file_stat() == self._stat and not self.unreadable:
                 return False
             before = self._current
             self._current = self._read()
+            self.unreadable = ""
             return self._current != before
 
 
@@ -335,9 +348,9 @@ def configured_datum(cfg, utc_ns: int) -> Datum | None:
     return None if h == 0.0 else Datum(h, int(utc_ns), "config", None, "datum.height_m of the configuration")
 
 
-def store_from_config(cfg, utc_ns: int) -> DatumStore:
+def store_from_config(cfg, utc_ns: int, *, open_unreadable: bool = False) -> DatumStore:
     """The datum store the configuration asks for (``datum.file``, ``datum.height_m``)."""
-    return DatumStore(cfg["datum.file"] or None, configured_datum(cfg, utc_ns))
+    return DatumStore(cfg["datum.file"] or None, configured_datum(cfg, utc_ns), open_unreadable=open_unreadable)
 
 
 def datum_from_metadata(meta: Mapping[str, Mapping[str, str]]) -> Datum | None:

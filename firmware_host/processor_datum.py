@@ -20,6 +20,8 @@ from .datum import Datum, DatumError, datum_metadata
 
 
 _UNREADABLE = "kept the datum in force, the file changed but cannot be read"
+# the file could not be read when the box started: no datum, none learned over it, until it reads
+_UNREADABLE_AT_START = "no datum in force, the file cannot be read (mend it, or clear it to learn anew)"
 
 
 class DatumOutputs:
@@ -28,7 +30,7 @@ class DatumOutputs:
     def _datum_for(self, t_gps_ns: np.ndarray, height_m: np.ndarray) -> Datum | None:
         """The datum in force for this run of fused samples: the store's, or one learned now."""
         datum = self.datum.current()
-        if datum is None and self.learner is not None:
+        if datum is None and self.learner is not None and not self.datum.unreadable:
             learned = self.learner.push(t_gps_ns, height_m, gps_to_unix_ns(int(t_gps_ns[-1]), self.leap_s))
             if learned is not None:
                 try:
@@ -53,10 +55,10 @@ class DatumOutputs:
         try:
             self.datum.reload_if_changed()
         except DatumError as exc:
-            self._device("datum", "degraded", f"{_UNREADABLE}: {exc}")
+            self._device("datum", "degraded", f"{_UNREADABLE_AT_START if self.datum.unreadable else _UNREADABLE}: {exc}")
             return
         entry = self.devices.get("datum")
-        if entry is not None and entry.reason.startswith(_UNREADABLE):
+        if entry is not None and entry.reason.startswith((_UNREADABLE, _UNREADABLE_AT_START)):
             self._device("datum", "ok", "the datum file is readable again")
         if self.datum.current() is not self._datum_seen:
             self._datum_changed(self.datum.current())

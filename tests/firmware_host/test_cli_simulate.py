@@ -96,3 +96,23 @@ def test_a_fault_parameter_out_of_its_range_is_refused_before_the_run(spec, word
 def test_an_address_in_hex_is_a_number():
     (f,) = parse_faults(["accel_unplug:1:2:address=0x1D"])
     assert f.params == {"address": 0x1D}
+
+
+def test_a_box_whose_datum_file_cannot_be_read_records_and_says_why(tmp_path, capsys):
+    # it had exited 2 at the start (under systemd a restart loop with nothing recorded)
+    from firmware_host.cli import main
+    from firmware_host.mcap_read import iter_rows
+
+    datum = tmp_path / "datum.json"
+    datum.write_text("{half a file")
+    cfg = tmp_path / "box.toml"
+    cfg.write_text(f'[datum]\nfile = "{datum}"\n')
+    out = tmp_path / "rec"
+    rc = main(["simulate", "--config", str(cfg), "--duration", "8", "--out", str(out),
+               "--no-web", "--no-modbus", "--quiet"])
+    assert rc == 0, capsys.readouterr().err
+    files = sorted(out.glob("*.mcap"))
+    assert files and datum.read_text() == "{half a file"
+    health = [r for r in iter_rows([str(f) for f in files], "/health")]
+    reasons = {d.get("reason", "") for r in health for name, d in (r.get("devices") or {}).items() if name == "datum"}
+    assert any(str(datum) in why and "no datum in force" in why for why in reasons), reasons

@@ -146,6 +146,44 @@ def test_a_running_box_keeps_its_datum_while_the_file_is_unreadable(tmp_path):
     assert proc.devices["datum"].state == "ok" and store.current().height_m == 101.0
 
 
+def test_a_box_started_on_an_unreadable_file_records_without_a_datum_and_learns_none_over_it(tmp_path):
+    # the box had refused to start (exit 2: under systemd a restart loop, nothing recorded) on a
+    # datum file it reports and rides out when the file breaks while it runs
+    from firmware_host.processor import Processor, ProcessorSettings
+
+    path = tmp_path / "datum.json"
+    path.write_text("{half a file")
+    with pytest.raises(DatumError, match="cannot read the datum"):  # `midspan datum` still refuses it
+        DatumStore(path)
+    store = DatumStore(path, Datum(50.0, 1, "config"), open_unreadable=True)
+    assert store.current() is None and str(path) in store.unreadable  # not the configuration's either
+    proc = Processor(ProcessorSettings(odr_hz=100.0, datum_learn_s=2.0), datum=store)
+    for _ in range(2):
+        proc.poll_datum()
+        assert proc.devices["datum"].state == "degraded", proc.devices["datum"]
+        assert proc.devices["datum"].reason.startswith("no datum in force, the file cannot be read")
+    # an RTK-fixed spell long enough to learn from: nothing learned, so the operator's file is not
+    # overwritten by a learned datum
+    for k in range(100):
+        proc.learner.on_fix(T0 + k * NS // 5, True)
+    assert proc._datum_for(*_fused(0, 5, 100.0)) is None
+    assert path.read_text() == "{half a file"
+    # mended by another process: in force, the device ok
+    DatumStore(tmp_path / "other.json").set(Datum(101.0, 2, "command"))
+    (tmp_path / "other.json").replace(path)
+    proc.poll_datum()
+    assert proc.devices["datum"].state == "ok" and store.current().height_m == 101.0 and not store.unreadable
+    # or cleared (`midspan datum clear`): the configuration's again
+    path.write_text("{broken again")
+    store = DatumStore(path, Datum(50.0, 1, "config"), open_unreadable=True)
+    proc = Processor(ProcessorSettings(odr_hz=100.0), datum=store)
+    proc.poll_datum()
+    assert proc.devices["datum"].state == "degraded"
+    path.unlink()
+    proc.poll_datum()
+    assert store.current().height_m == 50.0 and not store.unreadable and proc.devices["datum"].state == "ok"
+
+
 def test_a_cleared_learned_datum_is_learned_anew_from_later_data():
     ln = DatumLearner(2.0)
     for k in range(0, 100):
