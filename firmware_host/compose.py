@@ -35,6 +35,11 @@ def default_tick_s(odr_hz: float, fifo_sets: int = 32, share: float = 0.5) -> fl
     return min(0.1, max(0.002, share * fifo_sets / odr_hz))
 
 
+def box_tick_s(cfg, realtime: bool) -> float:
+    """The acquisition period of a box of configuration ``cfg``, s (:func:`default_tick_s` at its rate)."""
+    return default_tick_s(float(cfg["accel.odr_hz"]), share=0.25 if realtime else 0.5)
+
+
 @dataclass
 class Box:
     """One appliance: its backend, devices, processor, recorder and exports."""
@@ -63,7 +68,7 @@ class Box:
             self.mqtt.start()
 
     def tick_s(self, realtime: bool) -> float:
-        return default_tick_s(float(self.cfg["accel.odr_hz"]), share=0.25 if realtime else 0.5)
+        return box_tick_s(self.cfg, realtime)
 
     def run(self, stop: threading.Event, duration_s: float | None, *, tick_s: float | None = None,
             progress=None) -> None:
@@ -194,7 +199,12 @@ def build_box(cfg, backend, *, live: bool = True, modbus: bool = True, web: bool
 
     clock = backend.clock_ns
     utc_clock = backend.utc_clock or time.time_ns  # the real backend: the system's UTC
-    datum = store_from_config(cfg, utc_clock())
+    # a datum file that cannot be read does not stop the box: it records, with no datum in force
+    # (the datum device says why in /health) until the file is mended or cleared
+    datum = store_from_config(cfg, utc_clock(), open_unreadable=True)
+    if datum.unreadable:
+        log.warning("%s; recording without a datum until it is mended or cleared (midspan datum clear)",
+                    datum.unreadable)
     archive = make_archive(cfg, backend) if recorder is None else None
     rec = recorder if recorder is not None else make_recorder(cfg, backend, datum.current(), archive)
     state = LiveState() if live else None

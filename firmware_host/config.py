@@ -481,16 +481,28 @@ def _nest(flat: Mapping[str, Any]) -> dict:
 
 # ------------------------------------------------------------------ loading
 
+#: The largest configuration file read: every key with its comment is ~20 KB
+#: (``midspan config example``); a file past this is something else given by mistake.
+MAX_CONFIG_BYTES = 1 * MIB
+
+
+#: What a value nested past the interpreter's recursion limit is said to be.
+TOML_TOO_DEEP = "nested deeper than the TOML parser can follow (no configuration value is)"
+
+
 def load(path: str | os.PathLike) -> Config:
     """Read and validate a TOML file; ``ConfigError`` says what is wrong and where."""
     path = os.fspath(path)
     try:
         with open(path, "rb") as fh:
-            text = fh.read()
+            text = fh.read(MAX_CONFIG_BYTES + 1)
     except OSError as exc:
         raise ConfigError(f"cannot read configuration {path}: {exc.strerror or exc}") from None
+    if len(text) > MAX_CONFIG_BYTES:
+        raise ConfigError(f"{path}: larger than {MAX_CONFIG_BYTES // MIB} MiB: not a configuration")
     try:
-        return loads(text.decode("utf-8"), source=path)
+        # (utf-8-sig: without the byte-order mark a Windows editor writes first)
+        return loads(text.decode("utf-8-sig"), source=path)
     except UnicodeDecodeError as exc:
         raise ConfigError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
 
@@ -500,6 +512,8 @@ def loads(text: str, source: str = "<string>") -> Config:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+    except RecursionError:  # tomllib parses nested arrays and tables recursively, unbounded
+        raise ConfigError(f"{source}: not valid TOML: {TOML_TOO_DEEP}") from None
     return validate(data, source)
 
 
@@ -661,6 +675,9 @@ def _cross_checks(v: Mapping[str, Any], given: Mapping[str, Any]) -> list[str]:
         if v["accel.hpf_hz"] != 0:
             out.append(f"accel.hpf_hz = {_num(v['accel.hpf_hz'])} is not allowed: the adxl345 has no "
                        f"high-pass filter; use 0")
+    if not v["recorder.out_dir"].strip():  # Path("") is the working directory: / under systemd
+        out.append(f"recorder.out_dir = {json.dumps(v['recorder.out_dir'])} is not allowed: the folder of the "
+                   f"recordings (empty: whatever folder the box was started in)")
     if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}", v["box.id"]):
         out.append(f"box.id = {json.dumps(v['box.id'])} is not allowed: 1-64 letters, digits, '.', '_' "
                    f"or '-', starting with a letter or digit (it names files and topics)")
@@ -677,9 +694,10 @@ def _cross_checks(v: Mapping[str, Any], given: Mapping[str, Any]) -> list[str]:
         for k in ("gnss.ntrip.host", "gnss.ntrip.mountpoint"):
             if not v[k]:
                 out.append(f"{k} = \"\" is not allowed: gnss.rtcm_source = \"ntrip\" needs it")
-    if v["gnss.rtcm_source"] == "tcp" and not re.fullmatch(r"[^:\s]+:\d{1,5}", v["gnss.rtcm_tcp"]):
+    tcp = re.fullmatch(r"[^:\s]+:(\d{1,5})", v["gnss.rtcm_tcp"])
+    if v["gnss.rtcm_source"] == "tcp" and not (tcp and 1 <= int(tcp[1]) <= 65535):
         out.append(f"gnss.rtcm_tcp = {json.dumps(v['gnss.rtcm_tcp'])} is not allowed: gnss.rtcm_source = "
-                   f"\"tcp\" needs host:port")
+                   f"\"tcp\" needs host:port, the port 1..65535")
     if v["gnss.rtcm_source"] == "serial" and not v["gnss.rtcm_device"]:
         out.append("gnss.rtcm_device = \"\" is not allowed: gnss.rtcm_source = \"serial\" needs a device")
     refusal = PARTS[part].drdy_refusal()

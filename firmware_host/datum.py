@@ -44,6 +44,9 @@ from .errors import ConfigError
 DATUM_SOURCES: tuple[str, ...] = ("config", "command", "modbus", "learned", "mqtt")
 #: Ellipsoidal heights a deck can have (the Dead Sea shore to high passes), m.
 HEIGHT_MIN_M, HEIGHT_MAX_M = -500.0, 9000.0
+#: The latest time a datum can be set at: UTC Unix ns in an int64 (the recordings' and
+#: the Modbus map's type), 2262-04-11.
+SET_UTC_NS_MAX = 2**63 - 1
 #: Heights averaged into a datum that spread more than this (std) are not a deck at
 #: rest: a deck deflects centimetres to decimetres, a stand-alone fix metres.
 MAX_SPREAD_M = 0.5
@@ -84,14 +87,19 @@ class Datum:
         if self.source not in DATUM_SOURCES:
             raise DatumError(f"datum source {self.source!r} is not one of {', '.join(DATUM_SOURCES)}")
         if isinstance(self.set_utc_ns, bool) or not isinstance(self.set_utc_ns, (int, np.integer)) \
-                or self.set_utc_ns < 0:
-            raise DatumError(f"datum set_utc_ns must be a non-negative integer, got {self.set_utc_ns!r}")
+                or not 0 <= self.set_utc_ns <= SET_UTC_NS_MAX:
+            raise DatumError(f"datum set_utc_ns must be an integer in 0..{SET_UTC_NS_MAX} (UTC ns), "
+                             f"got {self.set_utc_ns!r}")
         object.__setattr__(self, "set_utc_ns", int(self.set_utc_ns))
         if self.sigma_m is not None:
-            s = float(self.sigma_m)
+            # a number, not a text or a truth value that float() would take
+            ok = not isinstance(self.sigma_m, bool) and isinstance(self.sigma_m, (int, float, np.integer, np.floating))
+            s = float(self.sigma_m) if ok else math.nan
             if not math.isfinite(s) or s < 0:
                 raise DatumError(f"datum sigma_m must be a finite number >= 0 or absent, got {self.sigma_m!r}")
             object.__setattr__(self, "sigma_m", s)
+        if not isinstance(self.note, str):
+            raise DatumError(f"datum note must be a text, got {self.note!r}")
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -138,17 +146,27 @@ class DatumStore:
     """Thread-safe holder of the datum in force, persisted to ``path`` (or not, if None).
 
     ``initial`` is the configuration's datum, in force while no file exists.
-    A corrupt file is an error naming the file, not a silent fall back.
+    A corrupt file is an error naming the file, not a silent fall back; with ``open_unreadable``
+    (the running box) a file that cannot be read at the start leaves no datum in force (neither
+    the configuration's nor a learned one: the file's, once mended, is the operator's), and
+    ``unreadable`` says why until the file reads (:meth:`reload_if_changed`).
     """
 
-    def __init__(self, path: str | os.PathLike | None = None, initial: Datum | None = None) -> None:
+    def __init__(self, path: str | os.PathLike | None = None, initial: Datum | None = None, *,
+                 open_unreadable: bool = False) -> None:
         self._lock = threading.Lock()
         self.path = Path(path) if path is not None else None
         self.initial = initial
         self._stat: tuple | None = None
         self._current = initial
+        self.unreadable = ""  # why the file could not be read when the store opened; "" once it reads
         if self.path is not None:
-            self._current = self._read()
+            try:
+                self._current = self._read()
+            except DatumError as exc:
+                if not open_unreadable:
+                    raise
+                self._current, self.unreadable = None, str(exc)
 
     def _file_stat(self) -> tuple | None:
         try:
@@ -166,7 +184,7 @@ class DatumStore:
             return self.initial
         try:
             data = json.loads(self.path.read_text(encoding="utf-8"))
-        except (OSError, ValueError) as exc:
+        except (OSError, ValueError, RecursionError) as exc:  # (JSON nested too deep: RecursionError)
             raise DatumError(f"{self.path}: cannot read the datum: {exc}") from exc
         datum = Datum.from_dict(data, where=str(self.path))
         self._stat = stat
@@ -183,6 +201,7 @@ class DatumStore:
             if self.path is not None:
                 _write_json_atomically(self.path, datum.as_dict())
                 self._stat = self._file_stat()
+                self.unreadable = ""
             self._current = datum
             return datum
 
@@ -202,6 +221,7 @@ class DatumStore:
                 except FileNotFoundError:
                     pass
                 self._stat = None
+                self.unreadable = ""
             self._current = self.initial
             return self._current
 
@@ -214,10 +234,11 @@ class DatumStore:
         if self.path is None:
             return False
         with self._lock:
-            if self._file_stat() == self._stat:
+            if self._file_stat() == self._stat and not self.unreadable:
                 return False
             before = self._current
             self._current = self._read()
+            self.unreadable = ""
             return self._current != before
 
 
@@ -327,9 +348,9 @@ def configured_datum(cfg, utc_ns: int) -> Datum | None:
     return None if h == 0.0 else Datum(h, int(utc_ns), "config", None, "datum.height_m of the configuration")
 
 
-def store_from_config(cfg, utc_ns: int) -> DatumStore:
+def store_from_config(cfg, utc_ns: int, *, open_unreadable: bool = False) -> DatumStore:
     """The datum store the configuration asks for (``datum.file``, ``datum.height_m``)."""
-    return DatumStore(cfg["datum.file"] or None, configured_datum(cfg, utc_ns))
+    return DatumStore(cfg["datum.file"] or None, configured_datum(cfg, utc_ns), open_unreadable=open_unreadable)
 
 
 def datum_from_metadata(meta: Mapping[str, Mapping[str, str]]) -> Datum | None:

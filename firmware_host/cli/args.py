@@ -87,6 +87,18 @@ def positive_int(value: str) -> int:
     return _number(value, int, "a whole number >= 1", lambda x: x >= 1)
 
 
+def float_in(lo: float, hi: float, unit: str = "") -> Callable[[str], float]:
+    """A number in ``lo..hi`` (``unit`` for the message), for an option with no configuration key."""
+    allowed = f"a number in {lo:.12g}..{hi:.12g}{' ' + unit if unit else ''}"
+
+    def check(value: str) -> float:
+        return _number(value, float, allowed, lambda x: lo <= x <= hi)
+
+    check.kind = "float_in"  # type: ignore[attr-defined]
+    check.lo, check.hi = lo, hi  # type: ignore[attr-defined]
+    return check
+
+
 @_kind("port")
 def tcp_port(value: str) -> int:
     return _number(value, int, "a TCP port 0-65535 (0: any free port)", lambda x: 0 <= x <= 65535)
@@ -179,20 +191,34 @@ def device_path(value: str) -> str:
 @_kind("toml_file")
 def toml_file(value: str) -> str:
     """An existing, non-empty TOML file (its keys are ``config.load``'s to check)."""
+    from ..config import MAX_CONFIG_BYTES
+
     p = _readable_file(value, "a TOML configuration file")
+    if not p.is_file():
+        # read here, a pipe would be empty when the command reads it (and 'OK'); a device endless
+        raise argparse.ArgumentTypeError(f"{value!r} is not a regular file (a pipe or a device); "
+                                         "expected a TOML configuration file")
     try:
-        text = p.read_bytes()
+        with open(p, "rb") as fh:
+            text = fh.read(MAX_CONFIG_BYTES + 1)
     except OSError as exc:
         raise argparse.ArgumentTypeError(f"cannot read {value!r}: {exc.strerror or exc}") from None
+    if len(text) > MAX_CONFIG_BYTES:
+        raise argparse.ArgumentTypeError(f"{value!r} is larger than {MAX_CONFIG_BYTES >> 20} MiB; "
+                                         "expected a TOML configuration file")
     if not text.strip():
         raise argparse.ArgumentTypeError(
             f"{value!r} is empty; expected a TOML configuration (see midspan config example)")
     try:
-        tomllib.loads(text.decode("utf-8"))
+        tomllib.loads(text.decode("utf-8-sig"))  # (as config.load reads it)
     except UnicodeDecodeError:
         raise argparse.ArgumentTypeError(f"{value!r} is not TOML: not UTF-8 text") from None
     except tomllib.TOMLDecodeError as exc:
         raise argparse.ArgumentTypeError(f"{value!r} is not TOML: {exc}") from None
+    except RecursionError:
+        from ..config import TOML_TOO_DEEP
+
+        raise argparse.ArgumentTypeError(f"{value!r} is not TOML: {TOML_TOO_DEEP}") from None
     return value
 
 

@@ -18,9 +18,10 @@ from pathlib import Path
 from .. import __version__
 from . import command
 from ..backends import SimBackend, file_prefix
-from ..compose import build_box
+from ..compose import box_tick_s, build_box
 from ..config import default, load
 from ..datum import datum_health
+from ..errors import ConfigError
 from ..modbus_server import LOCAL_BIND, LOCAL_PORT
 from ..processor import Processor
 from ..recorder import check_can_record
@@ -35,14 +36,14 @@ def add_parser(sub) -> None:
     p.add_argument("--config", metavar="FILE", type=kinds.toml_file,
                    help="start from this configuration instead of the defaults (its keys win over the scenario's)")
     p.add_argument("--duration", type=kinds.positive_float, metavar="S", help="simulated seconds (default: the scenario's)")
-    p.add_argument("--seed", type=kinds.non_negative_int, default=1)
+    p.add_argument("--seed", type=kinds.config_key("sim.seed"), default=1)
     p.add_argument("--out", metavar="DIR", type=kinds.output_dir, default="midspan-recordings", help="recording folder")
     p.add_argument("--realtime", action="store_true", help="pace the world by the wall clock")
     p.add_argument("--summary-json", metavar="FILE", type=kinds.output_file, help="write the summary against the truth")
     p.add_argument("--motion", metavar="MOTION.csv", type=kinds.csv_file, help="drive the world with this true motion (time_s,height_m)")
     p.add_argument("--gnss-replay", metavar="CAPTURE", type=kinds.input_file, help="feed a real receiver capture through the pty")
-    p.add_argument("--odr-hz", type=kinds.positive_float, help="accelerometer output rate (default: the scenario's)")
-    p.add_argument("--gnss-hz", type=kinds.positive_float, help="GNSS navigation rate (default: the scenario's)")
+    p.add_argument("--odr-hz", type=kinds.config_key("accel.odr_hz"), help="accelerometer output rate (default: the scenario's)")
+    p.add_argument("--gnss-hz", type=kinds.config_key("gnss.nav_rate_hz"), help="GNSS navigation rate (default: the scenario's)")
     p.add_argument("--fault", action="append", default=[], type=kinds.fault_spec, metavar="NAME:START:END[:k=v,...]",
                    help="switch a fault on over [START, END) s of world time, with the twin's "
                         "parameters, e.g. i2c_errors:10:20:p=0.3,errno=EIO (repeatable)")
@@ -62,7 +63,8 @@ def add_parser(sub) -> None:
     p.add_argument("--mqtt", type=kinds.mqtt_url, metavar="URL", default=None,
                    help="publish telemetry to this broker (mqtts://HOST[:PORT]; mqtt:// needs mqtt.allow_plain in "
                         "--config); the outbox goes in the recording folder unless --config sets mqtt.outbox_file")
-    p.add_argument("--tick-ms", type=kinds.positive_float, default=None, help="acquisition period (default from the rate)")
+    p.add_argument("--tick-ms", type=kinds.float_in(1.0, 60_000.0, "ms"), default=None,
+                   help="acquisition period, 1-60000 ms (default from the rate)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=main)
 
@@ -115,12 +117,23 @@ def main(args) -> int:
 
     logging.basicConfig(level=logging.ERROR if args.quiet else logging.WARNING,
                         format="midspan simulate: %(name)s: %(message)s")
+    clash = kinds.overwrite_clash([("--summary-json", args.summary_json)],
+                                  [("--config", args.config), ("--motion", args.motion),
+                                   ("--gnss-replay", args.gnss_replay)])
+    if clash:  # (written at the end of the run, over what it read)
+        raise ConfigError(clash)
     planned = simulate_config(args)
     # a run that cannot record says so before it starts (RecorderError: one line, exit 2)
     check_can_record(planned["recorder.out_dir"], planned["recorder.min_free_bytes"],
                      prefix=file_prefix(planned))
     cfg, backend, duration = build(args, planned)
     sc, rig = backend.sc, backend.rig
+    tick_s = (args.tick_ms / 1e3) if args.tick_ms else box_tick_s(cfg, args.realtime)
+    try:
+        check_duration(duration, tick_s, rig.world.t0_gps_ns, stepped=backend.stepped)
+    except ConfigError:
+        backend.close()
+        raise
     box = build_box(cfg, backend)
     # short files are a test's wish; a box's recorder.max_file_s is at least 10 s
     box.rec.max_file_ns = int(float(args.max_file_s) * 1e9)
@@ -132,7 +145,6 @@ def main(args) -> int:
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    tick_s = (args.tick_ms / 1e3) if args.tick_ms else box.tick_s(args.realtime)
     if not args.quiet:
         ex = box.export
         print(f"midspan simulate: scenario {sc.name} ({sc.description}), {duration:g} s, seed {args.seed}, "
@@ -153,7 +165,10 @@ def main(args) -> int:
             print(file=sys.stderr)
         print_summary(summary, box.rec)
     if args.summary_json:
-        Path(args.summary_json).write_text(json.dumps(summary, indent=2) + "\n")
+        from ..atomic_write import write_bytes_atomic
+
+        # whole or not at all: a failed write (a full disk) leaves the previous summary, not half of one
+        write_bytes_atomic(args.summary_json, (json.dumps(summary, indent=2) + "\n").encode())
     # a signal is a clean stop, as for `midspan run` under systemd; a recorder still failed
     # at the end is not (the same rule as `midspan run`)
     h = box.rec.health()
@@ -162,6 +177,22 @@ def main(args) -> int:
               f"({h.dropped} message(s) dropped)", file=sys.stderr)
         return 1
     return 0
+
+
+#: The last GPS time the world can reach: its clock is int64 nanoseconds (April 2262).
+_GPS_NS_MAX = 2**63 - 1
+
+
+def check_duration(duration_s: float, tick_s: float, t0_gps_ns: int, stepped: bool) -> None:
+    """``ConfigError`` when a run of ``duration_s`` would simulate nothing (a stepped run shorter
+    than one acquisition period makes no tick) or would run the world's clock past int64 ns."""
+    if stepped and duration_s < tick_s:
+        raise ConfigError(f"--duration {duration_s:g} s is shorter than one acquisition period "
+                          f"({tick_s * 1e3:g} ms, --tick-ms): nothing would be simulated")
+    longest_s = (_GPS_NS_MAX - t0_gps_ns) / 1e9
+    if duration_s > longest_s:
+        raise ConfigError(f"--duration {duration_s:g} s is longer than the world's clock can run from its "
+                          f"start (GPS time in int64 ns: at most {longest_s:.4g} s)")
 
 
 def _progress(duration):

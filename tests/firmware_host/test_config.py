@@ -3,6 +3,7 @@ bad key or value gives a message naming the key, the value and what is allowed."
 from __future__ import annotations
 
 import json
+import os
 import tomllib
 from pathlib import Path
 
@@ -185,6 +186,15 @@ def test_bad_value_names_key_value_and_what_is_allowed(text, expected):
      'modbus.allowed_clients has "10.0.0.0/33": not an IP address or CIDR network'),
     ("[modbus.tcp]\nbind = 'localhost'\n",
      'modbus.tcp.bind = "localhost" is not allowed: expected an IP address'),
+    ("[gnss]\nrtcm_source = 'tcp'\nrtcm_tcp = 'base.local:99999'\n",
+     'gnss.rtcm_tcp = "base.local:99999" is not allowed: gnss.rtcm_source = "tcp" needs host:port, '
+     'the port 1..65535'),
+    ("[gnss]\nrtcm_source = 'tcp'\nrtcm_tcp = 'base.local:0'\n",
+     'gnss.rtcm_tcp = "base.local:0" is not allowed: gnss.rtcm_source = "tcp" needs host:port, '
+     'the port 1..65535'),
+    ("[recorder]\nout_dir = ' '\n",
+     'recorder.out_dir = " " is not allowed: the folder of the recordings (empty: whatever folder the '
+     'box was started in)'),
 ])
 def test_rules_across_keys(text, expected):
     assert one(text) == expected
@@ -283,3 +293,56 @@ def test_every_sensor_profile_config_check_accepts_builds_a_filter_and_a_twin(na
     assert fuser.cfg.sensor == settings.fusion.sensor
     twin = SimADXL355(World(seed=3), profile=PROFILES[name])
     assert twin.profile.name == name and twin.profile.noise_sigma_mps2(1000.0) > 0.0
+
+
+def test_a_configuration_that_is_a_pipe_or_endless_is_refused_not_read_twice_or_whole(tmp_path, capsys):
+    """A pipe (``config check <(generate)``) is read once by the check of the command line: the
+    configuration read after it would be empty and 'OK'; /dev/zero or a recording given by
+    mistake would be read whole into memory."""
+    import threading
+
+    fifo = tmp_path / "conf.fifo"
+    os.mkfifo(fifo)
+    def feed():
+        try:
+            fifo.write_text("[accel]\nodr_hz = 'x'\n")
+        except BrokenPipeError:  # the reader closed it first
+            pass
+
+    feeder = threading.Thread(target=feed, daemon=True)
+    feeder.start()
+    assert cli.main(["config", "check", str(fifo)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "not a regular file" in err, err
+    feeder.join(5)
+    assert cli.main(["config", "check", "/dev/zero"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "not a regular file" in err, err
+    big = tmp_path / "big.toml"
+    big.write_bytes(b"# a comment\n" * (config.MAX_CONFIG_BYTES // 12 + 1))
+    assert cli.main(["config", "check", str(big)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "larger than" in err, err
+    with pytest.raises(ConfigError, match="larger than"):
+        config.load(big)
+
+
+@pytest.mark.parametrize("value", ["[" * 100_000 + "]" * 100_000, "{x=" * 3000 + "1" + "}" * 3000])
+def test_a_value_nested_past_the_toml_parsers_depth_is_not_toml_in_one_line(tmp_path, capsys, value):
+    deep = tmp_path / "deep.toml"
+    deep.write_text(f"a = {value}\n")
+    assert cli.main(["config", "check", str(deep)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "is not TOML" in err and "nested" in err, err[-300:]
+    with pytest.raises(ConfigError, match="not valid TOML: nested"):
+        config.load(deep)
+
+
+def test_a_file_saved_with_a_byte_order_mark_is_read(tmp_path, capsys):
+    """Windows editors (Notepad) begin UTF-8 with a byte-order mark, which tomllib takes for a
+    statement ('Invalid statement at line 1, column 1')."""
+    f = tmp_path / "box.toml"
+    f.write_bytes(b"\xef\xbb\xbf[accel]\r\nodr_hz = 250\r\n")
+    assert cli.main(["config", "check", str(f)]) == 0
+    assert "1 key(s) set" in capsys.readouterr().out
+    assert config.load(f)["accel.odr_hz"] == 250

@@ -294,8 +294,37 @@ def test_the_commands_end_to_end_and_the_report(archive, tmp_path, capsys):
         assert day["dynamic_min_m"] <= day["dynamic_max_m"]
         assert (plots / f"fleet-{box}.png").stat().st_size > 1000
     assert any(m["freq_hz"] for m in summary["boxes"]["north"]["modes"])
+    # the simulated deck's modes are steady sines: damping below what the windows resolve (one bin,
+    # 1 / (f T), of each row's window) is said as that bound, not as "damping 0.0000"
+    rows = read_table(out, "modes").to_pylist()
+    for m in (m for m in summary["boxes"]["north"]["modes"] if m["freq_hz"]):
+        mine = [r for r in rows if r["box"] == "north" and f"track {r['track_id']}" == m["track"]]
+        assert m["damping_floor"] == pytest.approx(np.median([1 / (r["freq_hz"] * r["window_s"]) for r in mine])), m
+        assert 1 / (m["freq_hz"] * 30.0) <= m["damping_floor"], m  # windows of at most modes.window_s
+    assert main(["fleet", "report", str(out)]) == 0
+    printed = capsys.readouterr().out
+    lines = [ln for ln in printed.splitlines() if " Hz (scatter" in ln]
+    assert lines and all("damping below" in ln or "damping 0.0000" not in ln for ln in lines), printed
+    assert any("narrower than its windows resolve" in ln for ln in lines), printed
     assert (out / "report" / "days.csv").read_text().count("\n") == 3  # header + 2 box-days
     assert json.loads((out / "report" / "summary.json").read_text())["boxes"].keys() == summary["boxes"].keys()
+
+
+def test_the_replays_warnings_reach_the_run_report_and_the_screen(archive, tmp_path, capsys):
+    # a --config naming another part and rate is held to the recording's, as in `midspan replay`;
+    # the fleet had thrown the replay's words away, so a user never learned the config was overridden
+    toml = tmp_path / "c.toml"
+    toml.write_text('[accel]\npart = "adxl345"\nodr_hz = 100\nrange_g = 16\n')
+    out = tmp_path / "tables"
+    north = archive / "north"
+    assert main(["fleet", "reprocess", str(north), "--out", str(out), "--workers", "1", "--config", str(toml)]) == 0
+    printed = capsys.readouterr().out
+    url = str(next(north.rglob("*.mcap")).resolve())
+    assert f"warning: {url}: the configuration's accel.part 'adxl345' is not the recording's 'adxl355'" in printed, printed
+    said = json.loads((out / "run-report.json").read_text())["warnings"][url]
+    assert [w.split(" is not")[0] for w in said] == [
+        "the configuration's accel.part 'adxl345'", "the configuration's accel.odr_hz 100.0",
+        "the configuration's accel.range_g 16.0"], said
 
 
 def test_report_names_the_table_files_it_cannot_read_and_reports_the_rest(archive, tmp_path, capsys):

@@ -47,6 +47,9 @@ def test_credentials_without_a_secret_or_missing_say_so(tmp_path):
         load_credentials(str(f))
     with pytest.raises(ArchiveError, match="cannot read"):
         load_credentials(str(tmp_path / "absent"))
+    f.write_text("key = " + "[" * 100_000 + "]" * 100_000 + "\n")  # nested past what tomllib recurses
+    with pytest.raises(ArchiveError, match="not valid TOML"):
+        load_credentials(str(f))
 
 
 def test_window_wraps_midnight_and_follows_the_time_zone():
@@ -92,7 +95,8 @@ def test_target_urls_and_layout(tmp_path):
     assert t.manifest_path("box-1", "2026-12-17").endswith("box-1/2026-12-17/manifest.json")
     assert Target.parse(f"file://{tmp_path}/arch").root == f"{tmp_path}/arch"
     for bad, why in (("s3://Bad_Bucket/x", "bucket name"), ("ftp://x/y", "scheme"),
-                     ("relative/path", "absolute"), ("s3://k:s@bucket/p", "credentials"), ("", "empty")):
+                     ("relative/path", "absolute"), ("s3://k:s@bucket/p", "credentials"), ("", "empty"),
+                     ("s3://[::1", "is not a URL")):  # (urllib: ValueError 'Invalid IPv6 URL')
         with pytest.raises(ArchiveError, match=why):
             Target.parse(bad)
 
@@ -128,12 +132,13 @@ def test_folder_target_ships_verifies_resumes_and_writes_sidecar_and_manifest(tm
     assert again.is_verified(a)
 
 
-def test_a_state_file_that_is_not_ours_is_kept_aside_and_everything_is_shipped_again(tmp_path, caplog):
+@pytest.mark.parametrize("content", ['{"something": "else"}', "[" * 100_000 + "]" * 100_000])
+def test_a_state_file_that_is_not_ours_is_kept_aside_and_everything_is_shipped_again(tmp_path, caplog, content):
     from firmware_host.archive.state import STATE_NAME, ArchiveState
 
-    (tmp_path / STATE_NAME).write_text('{"something": "else"}')
+    (tmp_path / STATE_NAME).write_text(content)  # (the second: nested past what the JSON parser recurses)
     st = ArchiveState(tmp_path)
-    assert st.files == {} and (tmp_path / (STATE_NAME + ".broken")).read_text() == '{"something": "else"}'
+    assert st.files == {} and (tmp_path / (STATE_NAME + ".broken")).read_text() == content
     assert "uploaded again" in caplog.text
     st.update("midspan-a.mcap", status="verified")
     assert ArchiveState(tmp_path).is_verified(tmp_path / "midspan-a.mcap")
