@@ -96,6 +96,7 @@ import numpy as np
 from scipy import signal
 
 from .errors import FusionError
+from .resolution import damping_floor
 from .sdof_fit import mode_evidence, refine_modes, sdof_psd
 from .spectrum import (Mode, Spectrum, _half_width_hz, detection_threshold, noise_floor, peak_amplitude,
                        residual_floor, welch_spectrum)
@@ -234,7 +235,7 @@ def _no_resonance(fit, duration_s: float) -> bool:
     """A fit that runs to max_damping is no resonance (see step 5), nor one of a width the
     record resolves whose frequency it does not place within that width (a steady sine has no
     width: its Fisher sigma says nothing). No fit (None) is no such verdict."""
-    return fit is not None and (fit.broad or (fit.damping_ratio * fit.freq_hz >= 1.0 / duration_s
+    return fit is not None and (fit.broad or (fit.damping_ratio >= damping_floor(fit.freq_hz, duration_s)
                                               and not fit.freq_std_hz <= fit.damping_ratio * fit.freq_hz))
 
 
@@ -496,7 +497,8 @@ def identify_modes_and_spectrum(x: np.ndarray, fs_hz: float, st: OmaSettings) ->
         snr_db = float(10 * np.log10(psd[c.peak] / fl[c.peak]))
         if fit is not None:
             modes.append(Mode(fit.freq_hz, amp, snr_db, damping_ratio=fit.damping_ratio,
-                              freq_std_hz=fit.freq_std_hz, damping_std=fit.damping_std))
+                              freq_std_hz=fit.freq_std_hz, damping_std=fit.damping_std,
+                              damping_floor=float(damping_floor(fit.freq_hz, duration_s))))
             continue
         if block_poles is None:
             block_poles = [ssi_cov(y, fs, r=rb, **kw) for rb in r_blocks] if n_blocks > 1 else []
@@ -510,6 +512,7 @@ def identify_modes_and_spectrum(x: np.ndarray, fs_hz: float, st: OmaSettings) ->
             f_std = z_std = float("nan")
         # SSI keeps poles a little below zero damping (a steady sine's); a damping ratio
         # below zero is no structure's, so it is reported as 0 with its uncertainty
-        modes.append(Mode(fm, amp, snr_db, damping_ratio=max(zm, 0.0), freq_std_hz=f_std, damping_std=z_std))
+        modes.append(Mode(fm, amp, snr_db, damping_ratio=max(zm, 0.0), freq_std_hz=f_std, damping_std=z_std,
+                          damping_floor=float(damping_floor(fm, duration_s))))
     return sorted(modes, key=lambda m: m.freq_hz), sp
 

@@ -19,7 +19,6 @@ from .model import SensorModel
 from .multipath import split_long_period
 from .online import fuse_online
 from .series import FusedSeries, Innovations
-from .errors import FusionError
 from .oma import identify_modes
 from .spectrum import Mode, resample_uniform
 
@@ -66,7 +65,8 @@ def _num(x: float) -> float | None:
 def mode_dict(m: Mode) -> dict:
     """One mode for the JSON report (NaN, where a value is not identified, becomes null)."""
     return {"freq_hz": m.freq_hz, "freq_std_hz": _num(m.freq_std_hz), "damping_ratio": _num(m.damping_ratio),
-            "damping_std": _num(m.damping_std), "amplitude": m.amplitude, "snr_db": m.snr_db}
+            "damping_std": _num(m.damping_std), "damping_floor": _num(m.damping_floor),
+            "amplitude": m.amplitude, "snr_db": m.snr_db}
 
 
 def channel_modes(x, fs_hz, cfg) -> list[Mode]:

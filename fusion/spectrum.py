@@ -35,6 +35,9 @@ class Mode:
     damping_ratio: float = float("nan")  # fraction of critical
     freq_std_hz: float = float("nan")  # standard uncertainty of freq_hz
     damping_std: float = float("nan")  # standard uncertainty of damping_ratio
+    # the least damping the record it came from resolves (``fusion.resolution``): a damping_ratio
+    # below it says only "below this" (a line: a steady sine, or too light for the record)
+    damping_floor: float = float("nan")
 
 
 @dataclass(frozen=True)

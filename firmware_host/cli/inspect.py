@@ -13,7 +13,6 @@ import json
 import os
 import sys
 from collections import Counter
-from pathlib import Path
 
 import numpy as np
 
@@ -216,7 +215,9 @@ def _sample_counts(topic: str, data: dict) -> dict:
 
 
 def _mode_text(m: dict) -> str:
-    z = m["damping_ratio"]
+    z, floor = m["damping_ratio"], m.get("damping_floor")
+    if z is not None and floor is not None and z < floor:  # a line in the record: only the bound is known
+        return f"{m['freq_hz']:.3f} (< {100 * floor:.2f} %)"
     return f"{m['freq_hz']:.3f}" + (f" ({100 * z:.1f} %)" if z is not None else "")
 
 

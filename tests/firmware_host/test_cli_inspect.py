@@ -56,3 +56,12 @@ def test_a_cutoff_outside_the_mode_bands_range_is_refused_as_an_argument(recordi
     assert main(["inspect", str(recording), "--cutoff-hz", cutoff]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "--cutoff-hz" in err and "0.001..10 Hz" in err, err
+
+
+def test_a_damping_below_what_the_record_resolves_is_shown_as_that_bound():
+    from firmware_host.cli.inspect import _mode_text
+
+    line = {"freq_hz": 1.72, "damping_ratio": 3e-6, "damping_floor": 0.00194}
+    assert _mode_text(line) == "1.720 (< 0.19 %)"
+    assert _mode_text({**line, "damping_ratio": 0.0123}) == "1.720 (1.2 %)"
+    assert _mode_text({"freq_hz": 1.72, "damping_ratio": None, "damping_floor": 0.00194}) == "1.720"

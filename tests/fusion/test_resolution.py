@@ -1,9 +1,11 @@
 """fusion.resolution: the least damping a record resolves, against what the identifier makes of
 steady sines (lines: their damping falls below the floor) and the Whittle fit of a damped mode."""
 import numpy as np
+import pytest
 
 from fusion.resolution import damping_floor
 from fusion.oma import OmaSettings, identify_modes
+from fusion.pipeline import mode_dict
 from fusion.sdof_fit import refine_modes
 
 
@@ -24,6 +26,9 @@ def test_steady_sines_are_identified_below_the_floor_and_a_damped_mode_above_it(
     assert [round(m.freq_hz, 2) for m in found] == [1.73, 4.3]
     for m in found:
         assert m.damping_ratio < 0.01 * damping_floor(m.freq_hz, T), m
+        # each mode carries the floor of the record it came from, and the report gives it
+        assert m.damping_floor == pytest.approx(damping_floor(m.freq_hz, T), rel=1e-3), m
+        assert mode_dict(m)["damping_floor"] == m.damping_floor
     # a mode at 2 % (white noise through its SDOF filter): well above the floor of 300 s at 2 Hz
     from scipy import signal
     w0, z = 2 * np.pi * 2.0, 0.02
