@@ -58,13 +58,16 @@ def add_parser(subparsers) -> None:
     clear.set_defaults(func=_clear)
 
 
-def _store(args) -> DatumStore:
+def _store(args, *, replacing: bool = False) -> DatumStore:
+    """The datum store of ``args``; ``replacing`` (set, clear): a file that cannot be read is
+    opened with no datum in force, to be written over or removed (what the box, riding out such a
+    file, tells the operator to do), where ``show`` refuses it naming it."""
     cfg = config.load(args.config) if getattr(args, "config", None) else config.default()
     path = getattr(args, "file", None) or cfg["datum.file"]
     if not path:
         raise ConfigError(f"{args.config or 'the configuration'}: datum.file is empty, so the datum is not "
                           f"stored anywhere; give --file PATH or set datum.file")
-    return DatumStore(path, configured_datum(cfg, time.time_ns()))
+    return DatumStore(path, configured_datum(cfg, time.time_ns()), open_unreadable=replacing)
 
 
 def _writing(store: DatumStore, change):
@@ -128,7 +131,7 @@ def fused_heights(paths, last_s: float) -> tuple[np.ndarray, np.ndarray, Counter
 
 
 def _set(args) -> int:
-    store = _store(args)
+    store = _store(args, replacing=True)
     if args.from_ is not None:
         if args.sigma_m is not None:
             raise ConfigError("--sigma-m goes with --height-m; with --from the sigma is computed")
@@ -147,13 +150,14 @@ def _set(args) -> int:
             raise ConfigError("--last-s goes with --from")
         d = Datum(args.height_m, time.time_ns(), "command", args.sigma_m, "given to midspan datum set")
     before = store.current()
+    was = f"unreadable: {store.unreadable}" if store.unreadable else describe(before)
     _writing(store, lambda: store.set(d))
-    print(f"datum set: {describe(d)}\n  (was: {describe(before)}; stored in {store.path})")
+    print(f"datum set: {describe(d)}\n  (was: {was}; stored in {store.path})")
     return 0
 
 
 def _clear(args) -> int:
-    store = _store(args)
+    store = _store(args, replacing=True)
     now = _writing(store, store.clear)
     print(f"datum cleared from {store.path}; in force now: {describe(now)}")
     return 0

@@ -89,3 +89,18 @@ def test_a_last_s_no_recording_can_hold_or_too_short_to_average_is_one_line(tmp_
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and "--last-s" in err and "a number in 1..31536000 s" in err, err
     assert not path.exists()
+
+
+@pytest.mark.parametrize("action", [["clear"], ["set", "--height-m", "45.0"]])
+def test_an_unreadable_datum_file_can_be_cleared_or_set_as_the_box_asks(tmp_path, capsys, action):
+    # a box started on such a file records without a datum and says "mend it or clear it"
+    path = tmp_path / "datum.json"
+    path.write_text("{half a file")
+    assert main(["datum", "show", "--file", str(path)]) == 2  # shown, it is refused naming it
+    assert str(path) in capsys.readouterr().err
+    assert main(["datum", *action, "--file", str(path)]) == 0, capsys.readouterr().err
+    out = capsys.readouterr().out
+    if action[0] == "clear":
+        assert not path.exists() and "in force now: none" in out
+    else:
+        assert DatumStore(path).current().height_m == 45.0 and f"was: unreadable: {path}" in out
