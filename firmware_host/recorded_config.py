@@ -16,6 +16,7 @@ the message.
 from __future__ import annotations
 
 import json
+import math
 from typing import Any, Callable
 
 from .errors import ConfigError
@@ -38,6 +39,8 @@ class DamagedRecord(ConfigError):
 def _number(v: Any) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise TypeError(f"a number, not {type(v).__name__}")
+    if not math.isfinite(v):  # (JSON's NaN and Infinity, 1e999; int() of one is an OverflowError)
+        raise ValueError("not a finite number")
     return float(v)
 
 

@@ -120,3 +120,21 @@ def test_the_recorders_own_record_is_read_by_the_same_reader():
     with pytest.raises(DamagedRecord, match=r"recorder's own metadata has an unreadable 'midspan.leap_s' \('18.5'"):
         recorded_own({"midspan": {"leap_s": "18.5"}}, "leap_s", INTEGER)
     assert recorded_flush({"midspan": {"flush_s": "two"}}) == {}  # the recorder's default
+
+
+@pytest.mark.parametrize("text", ["inf", "-inf", "1e999", "nan"])
+def test_a_recorded_value_that_is_not_finite_is_damaged_naming_its_key(text, monkeypatch):
+    # an infinite leap second count had escaped as int()'s OverflowError, a NaN rate held a replay to it
+    from firmware_host.fleet import tables
+    from firmware_host.recorded_config import INTEGER, NUMBER, DamagedRecord, recorded, recorded_own
+
+    with pytest.raises(DamagedRecord, match=r"'midspan.leap_s'.*not a finite number"):
+        recorded_own({"midspan": {"leap_s": text}}, "leap_s", INTEGER)
+    as_json = {"inf": "Infinity", "-inf": "-Infinity", "nan": "NaN"}.get(text, text)
+    with pytest.raises(DamagedRecord, match=r"'accel.odr_hz'.*not a finite number"):
+        recorded({"config": {"accel.odr_hz": as_json}}, "accel.odr_hz", NUMBER)
+    with pytest.raises(DamagedRecord, match=r"'range_g'.*not a finite number"):
+        recorded({"config": {"range_g": text}}, "accel.range_g", NUMBER)
+    monkeypatch.setattr(tables, "read_metadata", lambda path: {"midspan": {"leap_s": text}})
+    info = tables.recording_info("x.mcap", "north")
+    assert info.leap_s == tables.DEFAULT_LEAP_S and "'midspan.leap_s'" in info.warnings[0], info
