@@ -23,7 +23,9 @@ from .errors import ConfigError
 from .recorder_metadata import OWN
 
 # the flat keys of `midspan run` the older files gave under a short name
-SHORT_KEYS = {"accel.part": "part", "accel.odr_hz": "odr_hz", "accel.range_g": "range_g"}
+SHORT_KEYS = {"accel.part": "part", "accel.odr_hz": "odr_hz", "accel.range_g": "range_g",
+              "accel.i2c_clock_hz": "i2c_clock_hz", "timesync.merge_delay_s": "merge_delay_s",
+              "timesync.leap_s": "leap_s", "fusion.sensor_profile": "fusion_profile"}
 
 
 class DamagedRecord(ConfigError):
@@ -85,7 +87,7 @@ def recorded(meta: dict, key: str, kind: Callable[[Any], Any]) -> Any:
     elif SHORT_KEYS.get(key) in cfg:
         key, text = SHORT_KEYS[key], cfg[SHORT_KEYS[key]]
         value = text
-        if kind is NUMBER:  # the short form's numbers are plain text
+        if kind in (NUMBER, INTEGER):  # the short form's numbers are plain text
             try:
                 value = float(text)
             except (TypeError, ValueError):

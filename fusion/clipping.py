@@ -20,6 +20,12 @@ def range_mps2(range_g: float | None) -> float | None:
     return None if range_g is None else float(range_g) * G0_MPS2
 
 
+def range_g(full_scale_mps2: float | None) -> float | None:
+    """The inverse of :func:`range_mps2`: a full scale in m/s^2 as the range in g (None: unknown),
+    rounded to 1e-9 g so that a range given in g comes back as given."""
+    return None if full_scale_mps2 is None else round(float(full_scale_mps2) / G0_MPS2, 9)
+
+
 def clipped_mask(accel_mps2: np.ndarray, full_scale_mps2: float | None, margin: float) -> np.ndarray:
     """True where a raw sample (gravity included, as the part outputs it) lies within
     ``margin`` (a fraction of full scale) of +-full scale; all False if the range is unknown."""

@@ -97,7 +97,7 @@ from scipy import signal
 
 from .errors import FusionError
 from .resolution import damping_floor
-from .sdof_fit import mode_evidence, refine_modes, sdof_psd
+from .sdof_fit import MIN_START_DAMPING, mode_evidence, refine_modes, sdof_psd
 from .spectrum import (Mode, Spectrum, _half_width_hz, detection_threshold, noise_floor, peak_amplitude,
                        residual_floor, welch_spectrum)
 from .ssi import Poles, correlations, ssi_cov
@@ -386,7 +386,7 @@ def _refit_widened(y: np.ndarray, fs: float, cands: list[_Candidate], kept: list
     the centre goes where that floor puts it (drawn deck 19 at 1800 s: 11.170 Hz at 1.4 %,
     started at SSI's 0.44 %, fitted at 11.182 Hz, 1.2 %; from there 11.174 Hz, 1.39 %). The
     others keep their starts; a refit that finds no resonance or none at all keeps the fit."""
-    z_lo = 2e-3  # refine_modes' floor under a start's damping
+    z_lo = MIN_START_DAMPING  # refine_modes' floor under a start's damping
     wide = [ft is not None and not ft.broad and ft.damping_ratio >= st.refit_widened * max(cands[j].damping, z_lo)
             for j, ft in zip(kept, fits)]
     if not any(wide):

@@ -33,6 +33,8 @@ import numpy as np
 from scipy import optimize
 
 BAND_HALF_WIDTHS = 6.0  # each mode's band: +-6 half-power half-widths (zeta f) around it
+# a start's damping is raised to this at least: SSI's near-zero damping of a line is no width to fit from
+MIN_START_DAMPING = 2e-3
 MIN_BAND_BINS = 12  # and at least this many periodogram bins either side
 
 
@@ -193,7 +195,7 @@ def refine_modes(y: np.ndarray, fs_hz: float, freq_hz, damping, *, max_damping: 
     ``max_damping`` is marked ``broad``: no mode.
     """
     f0 = np.asarray(freq_hz, dtype=float)
-    z0 = np.clip(np.asarray(damping, dtype=float), 2e-3, 0.5 * max_damping)
+    z0 = np.clip(np.asarray(damping, dtype=float), MIN_START_DAMPING, 0.5 * max_damping)
     out: list[SdofFit | None] = [None] * len(f0)
     if not len(f0):
         return out
@@ -230,12 +232,12 @@ def mode_evidence(y: np.ndarray, fs_hz: float, freq_hz: float, damping: float, *
     0.5 %, fitted at 9.05 Hz)."""
     f, p = periodogram(y, fs_hz)
     df = f[1] - f[0]
-    z0 = float(np.clip(damping, 2e-3, 0.5 * max_damping))
+    z0 = float(np.clip(damping, MIN_START_DAMPING, 0.5 * max_damping))
     half = max(BAND_HALF_WIDTHS * z0 * freq_hz, MIN_BAND_BINS * df)
     lo, hi = freq_hz - half, freq_hz + half
     of, oz = [], []
     for fo, zo in others:
-        zo = float(np.clip(zo, 2e-3, 0.5 * max_damping))
+        zo = float(np.clip(zo, MIN_START_DAMPING, 0.5 * max_damping))
         ho = max(BAND_HALF_WIDTHS * zo * fo, MIN_BAND_BINS * df)
         if fo - ho <= freq_hz + half and fo + ho >= freq_hz - half:
             of.append(float(fo))

@@ -60,7 +60,7 @@ def settings_from_metadata(meta: dict) -> ProcessorSettings:
     settings' own defaults for the rest. A damaged or missing value is refused, naming the key."""
     from fusion.clipping import range_mps2
 
-    from ..recorded_config import NUMBER, PART, recorded
+    from ..recorded_config import INTEGER, NUMBER, PART, TEXT, recorded
 
     cfg = meta.get("config") or {}
     try:
@@ -72,16 +72,19 @@ def settings_from_metadata(meta: dict) -> ProcessorSettings:
         odr_hz = recorded(meta, "accel.odr_hz", NUMBER)
         if odr_hz is None:
             raise ConfigError("the recording's configuration metadata is incomplete (no accel.odr_hz)")
-        given = {k: conv(cfg[k]) for k, conv in (("merge_delay_s", float), ("leap_s", int),
-                                                  ("i2c_clock_hz", float)) if k in cfg}
-        part = recorded(meta, "accel.part", PART)
-        if part is not None:
-            given["part"] = part
+        given = {}
+        for name, key, kind in (("part", "accel.part", PART), ("merge_delay_s", "timesync.merge_delay_s", NUMBER),
+                                ("leap_s", "timesync.leap_s", INTEGER), ("i2c_clock_hz", "accel.i2c_clock_hz", NUMBER)):
+            v = recorded(meta, key, kind)
+            if v is not None:
+                given[name] = v
+        profile = recorded(meta, "fusion.sensor_profile", TEXT) or "adxl355"
+        if profile not in SENSOR_MODELS:
+            raise ConfigError(f"the recording's fusion profile {profile!r} is not one of {', '.join(SENSOR_MODELS)}")
         range_g = recorded(meta, "accel.range_g", NUMBER)
         return ProcessorSettings(
             odr_hz=odr_hz, **given,
-            fusion=FusionConfig(sensor=SENSOR_MODELS[cfg.get("fusion_profile", "adxl355")],
-                                accel_range_mps2=range_mps2(range_g)))
+            fusion=FusionConfig(sensor=SENSOR_MODELS[profile], accel_range_mps2=range_mps2(range_g)))
     except ConfigError as exc:
         raise ConfigError(f"{exc}; give --config FILE") from None
     except (KeyError, ValueError) as exc:

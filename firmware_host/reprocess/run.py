@@ -19,9 +19,8 @@ from pathlib import Path
 
 from threadpoolctl import threadpool_limits
 
-from fusion.clipping import range_mps2
+from fusion.clipping import range_g, range_mps2
 from fusion.errors import FusionError
-from fusion.model import G0_MPS2
 
 from ..batch_gc import batch_gc
 from ..datum import datum_from_metadata
@@ -99,7 +98,7 @@ def hold_to_recording(settings, meta: dict) -> list[str]:
     said = []
     held = (("part", PART, settings.part),
             ("odr_hz", NUMBER, settings.odr_hz),
-            ("range_g", NUMBER, _range_g(settings)))
+            ("range_g", NUMBER, range_g(settings.fusion.accel_range_mps2)))
     for key, kind, mine in held:
         try:
             v = recorded(meta, f"accel.{key}", kind)
@@ -117,12 +116,6 @@ def hold_to_recording(settings, meta: dict) -> list[str]:
     return said
 
 
-def _range_g(settings) -> float | None:
-    """The settings' accelerometer range in g (None: not known to them)."""
-    full = settings.fusion.accel_range_mps2
-    return None if full is None else round(full / G0_MPS2, 9)
-
-
 def _scale(meta: dict, settings) -> float:
     """m/s^2 per FIFO count: the settings' part at the recording's range (older files that state
     none ran at 2 g); a damaged recorded range gives way to the settings' (a configuration's,
@@ -130,12 +123,12 @@ def _scale(meta: dict, settings) -> float:
     from ..cli.replay import scale_mps2_per_lsb
 
     try:
-        range_g = recorded(meta, "accel.range_g", NUMBER)
+        g = recorded(meta, "accel.range_g", NUMBER)
     except DamagedRecord:
-        range_g = _range_g(settings)
-        if range_g is None:
+        g = range_g(settings.fusion.accel_range_mps2)
+        if g is None:
             raise
-    return scale_mps2_per_lsb(settings.part, 2.0 if range_g is None else range_g)
+    return scale_mps2_per_lsb(settings.part, 2.0 if g is None else g)
 
 
 def replay_recorder(out: Path, paths: list[str], records: list, replay: dict, **recorder_kw):

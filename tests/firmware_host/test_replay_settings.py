@@ -138,3 +138,14 @@ def test_a_recorded_value_that_is_not_finite_is_damaged_naming_its_key(text, mon
     monkeypatch.setattr(tables, "read_metadata", lambda path: {"midspan": {"leap_s": text}})
     info = tables.recording_info("x.mcap", "north")
     assert info.leap_s == tables.DEFAULT_LEAP_S and "'midspan.leap_s'" in info.warnings[0], info
+
+
+def test_the_older_short_keys_are_read_by_the_one_reader_each_named_when_damaged():
+    s = settings_from_metadata({"config": {"odr_hz": "100", "part": "adxl345", "merge_delay_s": "0.25",
+                                           "leap_s": "17", "i2c_clock_hz": "1e5", "fusion_profile": "crossbow-imu400cc"}})
+    assert (s.odr_hz, s.part, s.merge_delay_s, s.leap_s, s.i2c_clock_hz) == (100.0, "adxl345", 0.25, 17, 1e5)
+    for key, bad in (("merge_delay_s", "soon"), ("leap_s", "17.5"), ("i2c_clock_hz", "fast")):
+        with pytest.raises(ConfigError, match=rf"unreadable '{key}'.*--config FILE"):
+            settings_from_metadata({"config": {"odr_hz": "100", key: bad}})
+    with pytest.raises(ConfigError, match=r"fusion profile 'nope' is not one of .*--config FILE"):
+        settings_from_metadata({"config": {"odr_hz": "100", "fusion_profile": "nope"}})
