@@ -281,7 +281,7 @@ class ModbusExport:
         # (the RTU framer uses it to find frame boundaries, too).
         self._decoder.pdu_table = {fc: DecodePDU.pdu_table[fc] for fc in READ_FUNCTIONS + WRITE_FUNCTIONS}
         self._image_cache: tuple[object, RegisterImage] | None = None
-        self._refusal_logged = -math.inf  # monotonic s of the last refusal logged
+        self._refusal_logged: dict[str, float] = {}  # kind of refusal -> monotonic s it was last logged
         self._hr_cache: tuple[object, tuple[int, ...]] | None = None
         self._servers: list = []
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -580,21 +580,24 @@ class _Handler(ServerRequestHandler):
             peer = transport.get_extra_info("peername")
             host = peer[0] if peer else None
             if not self.export.client_allowed(host):
-                self._refuse(transport, f"connection from {host} refused (not in allowed_clients)")
+                self._refuse(transport, f"connection from {host} refused (not in allowed_clients)", "allowed")
                 return
             # (this connection is already among the listener's)
             if self.listener is not None and len(self.listener.active_connections) > MAX_TCP_CONNECTIONS:
                 self._refuse(transport, f"connection from {host} refused: {MAX_TCP_CONNECTIONS} clients "
-                                        f"connected already", quiet=True)
+                                        f"connected already", "cap")
                 return
         super().connection_made(transport)
 
-    def _refuse(self, transport, why: str, quiet: bool = False) -> None:
+    def _refuse(self, transport, why: str, kind: str) -> None:
+        """Close a connection refused for ``kind`` of reason; logged at most once every
+        ``REFUSAL_LOG_EVERY_S`` per kind (a host retrying in a loop must not fill the journal,
+        nor one kind of refusal hide the other), the count of all refusals in each line."""
         stats = self.export.stats
         stats.rejected_connections += 1
         now = time.monotonic()
-        if not quiet or now - self.export._refusal_logged >= REFUSAL_LOG_EVERY_S:
-            self.export._refusal_logged = now
+        if now - self.export._refusal_logged.get(kind, -math.inf) >= REFUSAL_LOG_EVERY_S:
+            self.export._refusal_logged[kind] = now
             log.warning("modbus: %s (%d refused so far)", why, stats.rejected_connections)
         if self.listener is not None:
             self.listener.active_connections.pop(self.unique_id, None)

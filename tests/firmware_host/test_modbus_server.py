@@ -26,7 +26,8 @@ from firmware_host.live_state import LiveSnapshot, LiveState
 from firmware_host.modbus_map import (
     DISCRETE_INPUT_COUNT, HOLDING_REGISTER_COUNT, INPUT_REGISTER_COUNT, POINT_BY_NAME, RegisterCodec,
 )
-from firmware_host.modbus_server import ModbusConfig, ModbusError, ModbusExport, RateLimit, check_request_pdu
+from firmware_host.modbus_server import (MAX_PENDING_PER_CONNECTION, ModbusConfig, ModbusError, ModbusExport, RateLimit,
+                                          check_request_pdu)
 
 HOST = "127.0.0.1"
 MBPOLL = shutil.which("mbpoll")
@@ -263,13 +264,17 @@ def test_pymodbus_write_paths(make_export, tmp_path):
         assert r.isError() and r.exception_code == 1
 
 
-def test_allow_list_refuses_other_clients(make_export):
+def test_allow_list_refuses_other_clients(make_export, caplog):
     refusing = make_export({"allowed_clients": ["127.0.0.2/32", "10.0.0.0/8"]})
-    s = raw_connect(refusing)
-    s.sendall(mbap(1, struct.pack(">BHH", 4, 0, 1)))
-    assert closed_by_server(s)
-    s.close()
-    assert refusing.stats.rejected_connections == 1 and refusing.stats.requests == 0
+    with caplog.at_level("WARNING", logger="firmware_host.modbus_server"):
+        for _ in range(5):  # a host retrying in a loop: counted each time, logged once per 10 s
+            s = raw_connect(refusing)
+            s.sendall(mbap(1, struct.pack(">BHH", 4, 0, 1)))
+            assert closed_by_server(s)
+            s.close()
+    said = [r.getMessage() for r in caplog.records if "allowed_clients" in r.getMessage()]
+    assert len(said) == 1 and "127.0.0.1" in said[0], said
+    assert refusing.stats.rejected_connections == 5 and refusing.stats.requests == 0
     accepting = make_export({"allowed_clients": ["10.0.0.0/8", "127.0.0.1"]})
     with raw_connect(accepting) as s2:
         read_ok(s2)
@@ -611,7 +616,8 @@ def test_a_client_that_pipelines_without_reading_neither_starves_others_nor_fill
             time.sleep(0.01)
     assert sent > 20_000  # more requests sent than the server may hold
     waiting = [t for t in asyncio.all_tasks(ex._loop) if "_serve" in repr(t) or "_send_exception" in repr(t)]
-    assert len(waiting) <= 64, f"{len(waiting)} requests of one client held by the server"
+    # measured 15-17: the requests allowed to wait, with the one being served and one being answered
+    assert len(waiting) <= MAX_PENDING_PER_CONNECTION + 2, f"{len(waiting)} requests of one client held by the server"
     with raw_connect(ex) as other:
         t0 = time.monotonic()
         read_ok(other)
