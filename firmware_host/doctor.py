@@ -170,6 +170,27 @@ def check_disk(cfg) -> Check:
     return Check("disk", True, f"{out}: {free / 2**30:.1f} GiB free (floor {floor / 2**20:.0f} MiB)", fix)
 
 
+def check_datum(cfg) -> Check:
+    """The datum file reads (the box starts without a datum on one that does not: caught here
+    at commissioning rather than as a degraded device in ``/health``)."""
+    from .datum import DatumError, DatumStore
+
+    path = cfg["datum.file"]
+    if not path:
+        return Check("datum", True, "not stored (datum.file is empty): the configuration's or a learned one each run")
+    try:
+        store = DatumStore(path)
+    except DatumError as exc:
+        return Check("datum", False, str(exc),
+                     "mend the file, or midspan datum set / midspan datum clear (until then the box "
+                     "records without a datum)")
+    d = store.current()
+    if d is None or not Path(path).exists():
+        return Check("datum", True, f"{path}: none stored yet (the configuration's, or one learned "
+                                    f"over {cfg['datum.learn_s']:g} s of RTK-fixed data)")
+    return Check("datum", True, f"{path}: {d.height_m:.4f} m ({d.source})")
+
+
 # adjtimex(2): the kernel's view of the clock's synchronisation
 class _Timex(ctypes.Structure):
     _fields_ = [("modes", ctypes.c_uint), ("offset", ctypes.c_long), ("freq", ctypes.c_long),
@@ -218,6 +239,7 @@ def run_checks(cfg, backend, *, wait: Callable[[float], None] | None = None) -> 
     else:
         checks.append(Check("DRDY", True, "not wired (accel.drdy_line = -1): FIFO read times only"))
     checks.append(_guard("disk", lambda: check_disk(cfg)))
+    checks.append(_guard("datum", lambda: check_datum(cfg)))
     if backend.kind == "sim":
         checks.append(Check("host clock", True, "simulated (the world's drifting clock; no NTP to check)"))
     else:

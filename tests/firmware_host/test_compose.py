@@ -120,7 +120,7 @@ def test_the_simulated_box_runs_on_every_adapter_model(tmp_path, adapter):
 def test_doctor_on_the_twins(capsys):
     assert main(["doctor"]) == 0
     out = capsys.readouterr().out
-    for name in ("I2C bus", "accelerometer", "GNSS receiver", "PPS", "DRDY", "disk", "host clock"):
+    for name in ("I2C bus", "accelerometer", "GNSS receiver", "PPS", "DRDY", "disk", "datum", "host clock"):
         assert f"ok   {name}:" in out, out
     assert "adxl355 at 0x1d" in out and "1 Hz" in out
 
@@ -162,3 +162,21 @@ def test_doctor_says_a_receiver_device_that_is_a_regular_file_is_not_a_serial_po
     line = next(x for x in capsys.readouterr().out.splitlines() if "GNSS receiver" in x)
     assert f"{not_a_port} is not a serial port (a regular file)" in line and "fix gnss.device" in line, line
     assert "TX/RX" not in line
+
+
+def test_doctor_says_a_datum_file_that_cannot_be_read_and_how_to_mend_it(tmp_path, capsys):
+    # the box starts on such a file without a datum (a degraded device in /health): commissioning
+    # should catch it before the box is left at mid-span
+    datum = tmp_path / "datum.json"
+    datum.write_text("{half a file")
+    conf = tmp_path / "box.toml"
+    conf.write_text(f'[box]\nbackend = "sim"\n[datum]\nfile = "{datum}"\n[recorder]\nout_dir = "{tmp_path / "rec"}"\n')
+    assert main(["doctor", "--config", str(conf)]) == 1
+    out = capsys.readouterr().out
+    assert [x.split(":")[0].strip() for x in out.splitlines() if "FAIL" in x] == ["FAIL datum"], out
+    line = next(x for x in out.splitlines() if " datum:" in x)
+    assert line.strip().startswith("FAIL datum:") and str(datum) in line and "midspan datum clear" in line, line
+    datum.write_text('{"height_m": 45.0, "set_utc_ns": 1, "source": "command"}')
+    assert main(["doctor", "--config", str(conf)]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if " datum:" in x)
+    assert line.strip() == f"ok   datum: {datum}: 45.0000 m (command)", line
