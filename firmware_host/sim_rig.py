@@ -149,17 +149,18 @@ def parse_faults(specs) -> tuple[Fault, ...]:
             raise ConfigError(f"fault {spec!r}: unknown fault {name!r}; known: {', '.join(FAULT_NAMES)}")
         if not (math.isfinite(start) and start >= 0) or not end > start:
             raise ConfigError(f"fault {spec!r}: START must be >= 0 s and END after it")
-        params = {}
+        params, given = {}, {}
         for item in (parts[3].split(",") if len(parts) > 3 and parts[3] else []):
             key, eq, text = item.partition("=")
             if not eq or not key.strip():
                 raise ConfigError(f"fault {spec!r}: parameter {item!r} is not key=value")
             params[key.strip()] = _fault_value(text.strip())
+            given[key.strip()] = text.strip()
         for key, value in params.items():
             kind = FAULT_PARAMS.get(key)
             if kind is not None and not _fault_param_ok(kind, value):
-                shown = repr(value) if isinstance(value, str) else f"{value:g}"
-                raise ConfigError(f"fault {spec!r}: {key} = {shown} is not allowed: {_FAULT_PARAM_ALLOWED[kind]}")
+                # the text as given (1e3 shown as 1000 read "1000 is not a whole number")
+                raise ConfigError(f"fault {spec!r}: {key} = {given[key]!r} is not allowed: {_FAULT_PARAM_ALLOWED[kind]}")
         out.append(Fault(name, start, end, params))
     return tuple(out)
 

@@ -78,13 +78,15 @@ def test_a_summary_json_that_would_overwrite_an_input_is_refused(tmp_path, capsy
 
 
 @pytest.mark.parametrize("spec, words", [
-    ("i2c_errors:1:2:p=-1", "p = -1 is not allowed: a probability in 0..1"),
-    ("i2c_errors:1:2:p=nan", "p = nan is not allowed: a probability in 0..1"),
-    ("i2c_errors:1:2:partial_p=1e308", "partial_p = 1e+308 is not allowed: a probability in 0..1"),
-    ("gnss_corrupt:1:2:p_byte=2", "p_byte = 2 is not allowed: a probability in 0..1"),
+    ("i2c_errors:1:2:p=-1", "p = '-1' is not allowed: a probability in 0..1"),
+    ("i2c_errors:1:2:p=nan", "p = 'nan' is not allowed: a probability in 0..1"),
+    ("i2c_errors:1:2:partial_p=1e308", "partial_p = '1e308' is not allowed: a probability in 0..1"),
+    ("gnss_corrupt:1:2:p_byte=2", "p_byte = '2' is not allowed: a probability in 0..1"),
+    # the text as given: 1e3 shown as "1000" had read "1000 is not allowed: a whole number"
+    ("base_garbage:1:2:n_bytes=1e3", "n_bytes = '1e3' is not allowed: a whole number of bytes >= 0"),
     ("i2c_errors:1:2:errno=EBOGUS", "errno = 'EBOGUS' is not allowed: an errno name such as EIO, or its number"),
     ("accel_unplug:1:2:address=abc", "address = 'abc' is not allowed: a 7-bit I2C address, e.g. 0x1D"),
-    ("base_garbage:1:2:n_bytes=-3", "n_bytes = -3 is not allowed: a whole number of bytes >= 0"),
+    ("base_garbage:1:2:n_bytes=-3", "n_bytes = '-3' is not allowed: a whole number of bytes >= 0"),
 ])
 def test_a_fault_parameter_out_of_its_range_is_refused_before_the_run(spec, words):
     """A probability of -1 or NaN never fires (the fault silently absent); an errno or an
