@@ -93,6 +93,13 @@ def test_replay_with_the_recorded_config_reproduces_the_fused_state(paper, tmp_p
     # chunked at the box's own period (recorder.flush_s), as its recorder says it wrote
     flush = [dict(metadata_records(p))["midspan"]["flush_s"] for p in (sorted(out.glob("*.mcap"))[0], replayed)]
     assert flush[0] == flush[1] and float(flush[0]) > 0
+    from mcap.reader import make_reader
+
+    with open(replayed, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    span_s = (summary.statistics.message_end_time - summary.statistics.message_start_time) / 1e9
+    # one chunk per flush_s of log time (and the last): at the recorder's 1 s default there would be twice as many
+    assert len(summary.chunk_indexes) <= span_s / float(flush[0]) + 2, (len(summary.chunk_indexes), span_s)
     # another lag re-processes: the stream differs
     other = tmp_path / "other.mcap"
     assert main(["replay", str(out), "--out", str(other), "--quiet", "--mode", "exact", "--lag-s", "0.5"]) == 0
