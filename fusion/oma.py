@@ -394,7 +394,7 @@ def _refit_widened(y: np.ndarray, fs: float, cands: list[_Candidate], kept: list
     starts = [_start(cands[j], ft) if w else (cands[j].freq_hz, cands[j].damping)
               for j, ft, w in zip(kept, fits, wide)]
     again = refine_modes(y, fs, [s[0] for s in starts], [s[1] for s in starts],
-                         max_damping=st.max_damping, fmin_hz=st.fmin_hz)
+                         max_damping=st.max_damping, fmin_hz=st.fmin_hz, only=wide)  # (the others are not used)
     return [g if (w and g is not None and not g.broad) else ft for ft, g, w in zip(fits, again, wide)]
 
 

@@ -186,13 +186,15 @@ def _fit_group(f: np.ndarray, p: np.ndarray, f0: np.ndarray, z0: np.ndarray, flo
 
 
 def refine_modes(y: np.ndarray, fs_hz: float, freq_hz, damping, *, max_damping: float = 0.1,
-                 fmin_hz: float = 0.0) -> list[SdofFit | None]:
+                 fmin_hz: float = 0.0, only=None) -> list[SdofFit | None]:
     """Each mode's (frequency, damping) refined on the periodogram of ``y``, in the order given.
 
     ``freq_hz``/``damping``: the modes' starting values (the identifier's). A mode whose
     fit does not converge inside its start's neighbourhood (three half-power widths in
     frequency, damping above 1e-4) gets None: keep its start. One whose damping runs to
-    ``max_damping`` is marked ``broad``: no mode.
+    ``max_damping`` is marked ``broad``: no mode. ``only`` (one flag per mode): fit only the
+    groups that hold a flagged mode, the others None (each group is fitted alone, so a fitted
+    group's result is what it is without ``only``).
     """
     f0 = np.asarray(freq_hz, dtype=float)
     z0 = np.clip(np.asarray(damping, dtype=float), MIN_START_DAMPING, 0.5 * max_damping)
@@ -203,6 +205,8 @@ def refine_modes(y: np.ndarray, fs_hz: float, freq_hz, damping, *, max_damping: 
     df = f[1] - f[0]
     half = np.maximum(BAND_HALF_WIDTHS * z0 * f0, MIN_BAND_BINS * df)
     for grp in _groups(f0, half):
+        if only is not None and not any(only[j] for j in grp):
+            continue
         lo = max(min(f0[j] - half[j] for j in grp), fmin_hz, df)
         hi = max(f0[j] + half[j] for j in grp)
         sel = (f >= lo) & (f <= hi)

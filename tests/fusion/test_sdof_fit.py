@@ -90,3 +90,15 @@ def test_a_found_neighbour_inside_the_band_is_fitted_with_the_proposed_mode():
         fit, ev = mode_evidence(x, FS, 9.33, 0.02, others=[(9.08, 0.019)])
         assert fit is not None and not fit.broad and abs(fit.freq_hz - 9.27) < 0.06, fit
         assert 150 < ev < 300, ev  # 182-236 on these records
+
+
+def test_only_fits_the_groups_of_the_flagged_modes_and_those_as_they_are_without_it():
+    # the pair is one group, 5 Hz another: flagging 1.87 Hz fits the pair alone, each as in the
+    # whole fit (the identifier's step 8 uses only the refits of the modes it flags)
+    rng = np.random.default_rng(4)
+    x = _sdof_record(rng, int(300 * FS), ((1.72, 0.010, 1.0), (1.87, 0.012, 0.5), (5.0, 0.01, 0.5)), noise=0.02)
+    starts = ([1.723, 1.867, 5.004], [0.012, 0.0145, 0.011])
+    whole = refine_modes(x, FS, *starts)
+    some = refine_modes(x, FS, *starts, only=[False, True, False])
+    assert all(w is not None for w in whole)
+    assert some[0] == whole[0] and some[1] == whole[1] and some[2] is None
