@@ -504,8 +504,8 @@ MAX_PENDING_PER_CONNECTION = 16
 #: holds a file descriptor of the box's process (a systemd service's soft limit is 1024), which
 #: the recorder, the receiver and the status page need as well. One past it is closed at once.
 MAX_TCP_CONNECTIONS = 32
-#: Refusals of connections past the cap are logged at most this often (a client retrying in a
-#: loop must not fill the journal).
+#: Refusals of connections (past the cap, or not in allowed_clients) are logged at most this often,
+#: each kind apart (a client retrying in a loop must not fill the journal).
 REFUSAL_LOG_EVERY_S = 10.0
 
 
