@@ -490,30 +490,61 @@ MAX_CONFIG_BYTES = 1 * MIB
 TOML_TOO_DEEP = "nested deeper than the TOML parser can follow (no configuration value is)"
 
 
+class TomlError(ValueError):
+    """Why some bytes are no TOML table, in one line without the file (the caller names it)."""
+
+
+def parse_toml_text(text: str) -> dict:
+    """A TOML document as its table: the one parser of every TOML file the box reads (the
+    configuration, ``--config`` arguments, archive credentials, fleet storage options)."""
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise TomlError(f"not valid TOML: {exc}") from None
+    except RecursionError:  # tomllib parses nested arrays and tables recursively, unbounded
+        raise TomlError(f"not valid TOML: {TOML_TOO_DEEP}") from None
+
+
+def parse_toml(raw: bytes) -> dict:
+    """TOML bytes as their table: UTF-8, with or without the byte-order mark a Windows editor
+    writes first, then :func:`parse_toml_text`."""
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise TomlError(f"not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    return parse_toml_text(text)
+
+
+def read_config_bytes(path: str) -> bytes:
+    """A configuration file's bytes, refused past :data:`MAX_CONFIG_BYTES` (``OSError`` as raised)."""
+    with open(path, "rb") as fh:
+        raw = fh.read(MAX_CONFIG_BYTES + 1)
+    if len(raw) > MAX_CONFIG_BYTES:
+        raise TomlError(f"larger than {MAX_CONFIG_BYTES // MIB} MiB: not a configuration")
+    return raw
+
+
 def load(path: str | os.PathLike) -> Config:
     """Read and validate a TOML file; ``ConfigError`` says what is wrong and where."""
     path = os.fspath(path)
     try:
-        with open(path, "rb") as fh:
-            text = fh.read(MAX_CONFIG_BYTES + 1)
+        raw = read_config_bytes(path)
     except OSError as exc:
         raise ConfigError(f"cannot read configuration {path}: {exc.strerror or exc}") from None
-    if len(text) > MAX_CONFIG_BYTES:
-        raise ConfigError(f"{path}: larger than {MAX_CONFIG_BYTES // MIB} MiB: not a configuration")
+    except TomlError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
     try:
-        # (utf-8-sig: without the byte-order mark a Windows editor writes first)
-        return loads(text.decode("utf-8-sig"), source=path)
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+        data = parse_toml(raw)
+    except TomlError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+    return validate(data, path)
 
 
 def loads(text: str, source: str = "<string>") -> Config:
     try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{source}: not valid TOML: {exc}") from None
-    except RecursionError:  # tomllib parses nested arrays and tables recursively, unbounded
-        raise ConfigError(f"{source}: not valid TOML: {TOML_TOO_DEEP}") from None
+        data = parse_toml_text(text)
+    except TomlError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
     return validate(data, source)
 
 

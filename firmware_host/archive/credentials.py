@@ -18,10 +18,9 @@ from __future__ import annotations
 
 import configparser
 import os
-import tomllib
 from dataclasses import dataclass, field
 
-from ..config import TOML_TOO_DEEP
+from ..config import TomlError, parse_toml
 from ..private_file import check_owner_only
 from . import ArchiveError
 
@@ -50,16 +49,15 @@ def load_credentials(path: str) -> Credentials:
     check_private(path)
     try:
         with open(path, "rb") as fh:
-            text = fh.read().decode("utf-8")
+            raw = fh.read()
+        text = raw.decode("utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise ArchiveError(f"archive.credentials_file {path!r}: cannot read it: {exc}") from None
     if path.endswith(".toml"):
         try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise ArchiveError(f"archive.credentials_file {path!r}: not valid TOML: {exc}") from None
-        except RecursionError:  # tomllib recurses into nested arrays and tables without a bound
-            raise ArchiveError(f"archive.credentials_file {path!r}: not valid TOML: {TOML_TOO_DEEP}") from None
+            data = parse_toml(raw)
+        except TomlError as exc:
+            raise ArchiveError(f"archive.credentials_file {path!r}: {exc}") from None
         table = data.get("archive", data) if isinstance(data.get("archive"), dict) else data
     else:
         parser = configparser.ConfigParser(interpolation=None)

@@ -18,7 +18,6 @@ import ipaddress
 import math
 import os
 import tempfile
-import tomllib
 from pathlib import Path
 from typing import Callable
 
@@ -191,7 +190,7 @@ def device_path(value: str) -> str:
 @_kind("toml_file")
 def toml_file(value: str) -> str:
     """An existing, non-empty TOML file (its keys are ``config.load``'s to check)."""
-    from ..config import MAX_CONFIG_BYTES
+    from ..config import TomlError, parse_toml, read_config_bytes
 
     p = _readable_file(value, "a TOML configuration file")
     if not p.is_file():
@@ -199,26 +198,15 @@ def toml_file(value: str) -> str:
         raise argparse.ArgumentTypeError(f"{value!r} is not a regular file (a pipe or a device); "
                                          "expected a TOML configuration file")
     try:
-        with open(p, "rb") as fh:
-            text = fh.read(MAX_CONFIG_BYTES + 1)
+        raw = read_config_bytes(str(p))
+        if not raw.strip():
+            raise argparse.ArgumentTypeError(
+                f"{value!r} is empty; expected a TOML configuration (see midspan config example)")
+        parse_toml(raw)  # (its keys are config.load's to check)
     except OSError as exc:
         raise argparse.ArgumentTypeError(f"cannot read {value!r}: {exc.strerror or exc}") from None
-    if len(text) > MAX_CONFIG_BYTES:
-        raise argparse.ArgumentTypeError(f"{value!r} is larger than {MAX_CONFIG_BYTES >> 20} MiB; "
-                                         "expected a TOML configuration file")
-    if not text.strip():
-        raise argparse.ArgumentTypeError(
-            f"{value!r} is empty; expected a TOML configuration (see midspan config example)")
-    try:
-        tomllib.loads(text.decode("utf-8-sig"))  # (as config.load reads it)
-    except UnicodeDecodeError:
-        raise argparse.ArgumentTypeError(f"{value!r} is not TOML: not UTF-8 text") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise argparse.ArgumentTypeError(f"{value!r} is not TOML: {exc}") from None
-    except RecursionError:
-        from ..config import TOML_TOO_DEEP
-
-        raise argparse.ArgumentTypeError(f"{value!r} is not TOML: {TOML_TOO_DEEP}") from None
+    except TomlError as exc:
+        raise argparse.ArgumentTypeError(f"{value!r}: {exc}") from None
     return value
 
 

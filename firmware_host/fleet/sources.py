@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import tomllib
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -52,10 +51,15 @@ def storage_options(path: str | None) -> dict:
         text = Path(path).read_bytes()
     except OSError as exc:
         raise SourceError(f"{path}: cannot read the storage options: {exc.strerror or exc}") from None
+    from ..config import TomlError, parse_toml
+
     try:
-        opts = tomllib.loads(text.decode()) if path.endswith(".toml") else json.loads(text)
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise SourceError(f"{path}: not {'TOML' if path.endswith('.toml') else 'JSON'}: {exc}") from None
+        opts = parse_toml(text) if path.endswith(".toml") else json.loads(text)
+    except TomlError as exc:
+        raise SourceError(f"{path}: {exc}") from None
+    except (ValueError, RecursionError) as exc:  # (JSON nested past the parser's depth: RecursionError)
+        why = "nested deeper than the JSON parser can follow" if isinstance(exc, RecursionError) else exc
+        raise SourceError(f"{path}: not JSON: {why}") from None
     if not isinstance(opts, dict):
         raise SourceError(f"{path}: the storage options must be a table of names and values")
     return opts

@@ -333,7 +333,7 @@ def test_a_value_nested_past_the_toml_parsers_depth_is_not_toml_in_one_line(tmp_
     deep.write_text(f"a = {value}\n")
     assert cli.main(["config", "check", str(deep)]) == 2
     err = capsys.readouterr().err
-    assert len(err.strip().splitlines()) == 1 and "is not TOML" in err and "nested" in err, err[-300:]
+    assert len(err.strip().splitlines()) == 1 and "not valid TOML" in err and "nested" in err, err[-300:]
     with pytest.raises(ConfigError, match="not valid TOML: nested"):
         config.load(deep)
 

@@ -433,3 +433,20 @@ def test_reads_what_the_archive_uploader_shipped(archive, client, tmp_path, s3_s
     rep = reprocess(None, str(tmp_path / "out"), sources=listed, client=client, options=opts)
     assert rep["failed"] == [] and [d["box"] for d in rep["done"]] == ["north"]
     assert _files(tmp_path / "out", "state")
+
+
+@pytest.mark.parametrize("name, body, words", [
+    ("deep.json", "[" * 100_000 + "]" * 100_000, "not JSON: nested deeper"),
+    ("deep.toml", "a = " + "[" * 100_000 + "]" * 100_000, "not valid TOML: nested deeper"),
+    ("bad.toml", "a = \n", "not valid TOML"),
+])
+def test_storage_options_that_are_not_a_table_are_one_line_naming_the_file(tmp_path, name, body, words):
+    # JSON nested past the parser's depth raised RecursionError out of `fleet reprocess`; the TOML
+    # is read by the configuration's one parser
+    from firmware_host.fleet.sources import SourceError, storage_options
+
+    path = tmp_path / name
+    path.write_text(body)
+    with pytest.raises(SourceError, match=words) as info:
+        storage_options(str(path))
+    assert str(info.value).startswith(f"{path}: ")
