@@ -184,8 +184,8 @@ def check_datum(cfg) -> Check:
         return Check("datum", False, str(exc),
                      "mend the file, or midspan datum set / midspan datum clear (until then the box "
                      "records without a datum)")
-    d = store.current()
-    if d is None or not Path(path).exists():
+    d = store.current()  # (None: no file yet; the store was given no configured datum)
+    if d is None:
         return Check("datum", True, f"{path}: none stored yet (the configuration's, or one learned "
                                     f"over {cfg['datum.learn_s']:g} s of RTK-fixed data)")
     return Check("datum", True, f"{path}: {d.height_m:.4f} m ({d.source})")

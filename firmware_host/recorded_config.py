@@ -85,13 +85,7 @@ def recorded(meta: dict, key: str, kind: Callable[[Any], Any]) -> Any:
         except (TypeError, ValueError):
             raise DamagedRecord(key, text, "not a JSON value") from None
     elif SHORT_KEYS.get(key) in cfg:
-        key, text = SHORT_KEYS[key], cfg[SHORT_KEYS[key]]
-        value = text
-        if kind in (NUMBER, INTEGER):  # the short form's numbers are plain text
-            try:
-                value = float(text)
-            except (TypeError, ValueError):
-                raise DamagedRecord(key, text, "not a number") from None
+        return _plain(SHORT_KEYS[key], cfg[SHORT_KEYS[key]], kind)
     else:
         return None
     try:
@@ -104,10 +98,19 @@ def recorded_own(meta: dict, key: str, kind: Callable[[Any], Any] = NUMBER) -> A
     """A value of the recorder's own record (``midspan``: ``leap_s``, ``flush_s``, plain text) as
     ``kind``; None if absent. Raises :class:`DamagedRecord`."""
     text = (meta.get(OWN) or {}).get(key)
-    if text is None:
-        return None
+    return None if text is None else _plain(f"{OWN}.{key}", text, kind, "recorder's own metadata")
+
+
+def _plain(key: str, text: Any, kind: Callable[[Any], Any], record: str = "configuration metadata") -> Any:
+    """A value written as plain text (the older short keys, the recorder's own record) as ``kind``:
+    a number read from its text first."""
+    value = text
+    if kind in (NUMBER, INTEGER):
+        try:
+            value = float(text)
+        except (TypeError, ValueError):
+            raise DamagedRecord(key, text, "not a number", record) from None
     try:
-        return kind(float(text)) if kind in (NUMBER, INTEGER) else kind(text)
+        return kind(value)
     except (TypeError, ValueError) as exc:
-        why = "not a number" if "could not convert" in str(exc) else str(exc)
-        raise DamagedRecord(f"{OWN}.{key}", text, why, record="recorder's own metadata") from None
+        raise DamagedRecord(key, text, f"{exc}", record) from None

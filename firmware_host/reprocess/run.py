@@ -105,7 +105,7 @@ def hold_to_recording(settings, meta: dict) -> list[str]:
         except DamagedRecord as exc:
             said.append(f"{exc}: the configuration's accel.{key} {mine!r} is used")
             continue
-        if v is None or v == mine or (key == "range_g" and range_mps2(v) == settings.fusion.accel_range_mps2):
+        if v is None or v == mine:  # (range_g gives the settings' range in g as it was given)
             continue
         said.append(f"the configuration's accel.{key} {mine!r} is not the recording's {v!r}: "
                     "the recording's is used (its samples were read so)")
